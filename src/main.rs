@@ -5,6 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod cmd;
+
 #[derive(Parser)]
 #[command(
     name = "metapose",
@@ -17,7 +19,10 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Robust PnP over JSON lines (stdin → stdout).
+    Pnp(cmd::pnp::Args),
+}
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
@@ -28,5 +33,14 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {}
+    let result = match cli.command {
+        Command::Pnp(args) => cmd::pnp::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("metapose: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }
