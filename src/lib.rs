@@ -9,6 +9,8 @@
 //! (0, 0)); model points and translations in millimetres; poses map model → camera
 //! (`x_cam = R · x_model + t`); matrices serialised row-major.
 #![deny(missing_docs)]
+// `!(x > 0.0)` is how this crate rejects NaN together with the out-of-range values: intended.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod camera;
 pub mod geometry;

@@ -746,7 +746,7 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(200))]
         #[test]
         fn random_poses_are_recovered(
-            ax in -1.0f64..1.0, ay in -1.0f64..1.0, az in -1.0f64..1.0, angle in 0.0f64..3.14,
+            ax in -1.0f64..1.0, ay in -1.0f64..1.0, az in -1.0f64..1.0, angle in 0.0f64..std::f64::consts::PI,
             tx in -100.0f64..100.0, ty in -80.0f64..80.0, tz in 500.0f64..1200.0,
             seed in 0u64..1000,
         ) {
