@@ -13,5 +13,8 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod camera;
+pub mod detector;
+pub mod eval;
+pub mod features;
 pub mod geometry;
 pub mod pnp;

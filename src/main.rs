@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Robust PnP over JSON lines (stdin → stdout).
     Pnp(cmd::pnp::Args),
+    /// AUROC and AUPRC of `label,score` CSV on stdin (as scikit-learn computes them).
+    Metrics(cmd::metrics::Args),
 }
 
 fn main() -> ExitCode {
@@ -35,6 +37,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Pnp(args) => cmd::pnp::run(args),
+        Command::Metrics(args) => cmd::metrics::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

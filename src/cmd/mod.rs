@@ -1,3 +1,4 @@
 //! One module per subcommand; each exposes `Args` (clap) and `run(args) -> anyhow::Result<()>`.
 
+pub mod metrics;
 pub mod pnp;

@@ -1,0 +1,346 @@
+//! The Meta Pose failure detector: per object and per τ, z-scoring, L2-regularised logistic
+//! regression (C = 1) and the decision threshold t* = argmax over the training samples of
+//! (accuracy + F1). Gives a calibrated probability that the pose's rotation error exceeds τ.
+//!
+//! Saved to and loaded from `config/detectors/<object>.yaml` (one file per object, one entry
+//! per τ), with the feature names it expects, so that a detector is never applied to columns it
+//! was not trained on.
+
+pub mod logistic;
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::eval::metrics::Confusion;
+pub use logistic::{FitError, Logistic, Standardizer};
+
+/// Why a detector could not be trained, loaded or applied.
+#[derive(Debug, thiserror::Error)]
+pub enum DetectorError {
+    /// Fitting failed.
+    #[error(transparent)]
+    Fit(#[from] FitError),
+    /// The feature row does not match the detector's columns.
+    #[error("detector for {object} at τ = {tau_deg}° expects {expected} features, got {actual}")]
+    FeatureCount {
+        /// Object name.
+        object: String,
+        /// Threshold on the rotation error, degrees.
+        tau_deg: f64,
+        /// Columns the detector was trained on.
+        expected: usize,
+        /// Columns given.
+        actual: usize,
+    },
+    /// Reading or writing a detector file failed.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A detector file is not valid YAML of the expected shape.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong, with serde_yaml's location.
+        message: String,
+    },
+    /// The file holds no detector for the requested τ.
+    #[error("{path}: no detector for τ = {tau_deg}° (has {available:?})")]
+    MissingTau {
+        /// The file.
+        path: String,
+        /// Requested τ, degrees.
+        tau_deg: f64,
+        /// τ values present.
+        available: Vec<f64>,
+    },
+}
+
+/// Where a detector's training data came from (recorded in its file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct TrainingInfo {
+    /// Dataset path or name.
+    pub dataset: String,
+    /// Split or fold description.
+    pub split: String,
+    /// Training samples.
+    pub samples: usize,
+    /// Failures among them.
+    pub failures: usize,
+}
+
+/// A trained failure detector for one object at one τ.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Detector {
+    /// Object name (model card).
+    pub object: String,
+    /// Threshold on the rotation error that defines a failure, degrees.
+    pub tau_deg: f64,
+    /// Feature columns, in order.
+    pub feature_names: Vec<String>,
+    /// Standardisation means, per column.
+    pub mean: Vec<f64>,
+    /// Standardisation scales, per column.
+    pub scale: Vec<f64>,
+    /// Logistic-regression coefficients on the standardised columns.
+    pub weights: Vec<f64>,
+    /// Intercept.
+    pub bias: f64,
+    /// Decision threshold t* on the failure probability: failure iff p ≥ t*.
+    pub threshold: f64,
+    /// Inverse regularisation strength used for fitting.
+    pub c: f64,
+    /// What it was trained on.
+    pub trained_on: TrainingInfo,
+}
+
+/// The threshold maximising accuracy + F1 over the given samples (failure iff p ≥ t), with the
+/// candidates being the samples' own probabilities; ties go to the lowest threshold.
+pub fn best_threshold(labels: &[bool], probabilities: &[f64]) -> f64 {
+    let n = labels.len();
+    if n == 0 {
+        return 0.5;
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| probabilities[b].total_cmp(&probabilities[a]));
+    let total_pos = labels.iter().filter(|&&l| l).count();
+    // Start with nothing predicted positive (threshold above every probability).
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut best = (
+        f64::NEG_INFINITY,
+        1.0f64.max(probabilities[order[0]]) + 1e-9,
+    );
+    let mut rank = 0;
+    while rank < n {
+        let t = probabilities[order[rank]];
+        while rank < n && probabilities[order[rank]] == t {
+            if labels[order[rank]] {
+                tp += 1;
+            } else {
+                fp += 1;
+            }
+            rank += 1;
+        }
+        let c = Confusion {
+            tp,
+            fp,
+            tn: n - total_pos - fp,
+            fn_: total_pos - tp,
+        };
+        let value = c.accuracy() + c.f1();
+        if value >= best.0 {
+            best = (value, t);
+        }
+    }
+    best.1
+}
+
+impl Detector {
+    /// Trains a detector on feature rows and failure labels.
+    ///
+    /// # Errors
+    /// [`DetectorError::Fit`] for one class only, ragged rows or non-finite features.
+    pub fn train(
+        object: &str,
+        tau_deg: f64,
+        feature_names: Vec<String>,
+        rows: &[Vec<f64>],
+        labels: &[bool],
+        trained_on: TrainingInfo,
+    ) -> Result<Self, DetectorError> {
+        let c = 1.0;
+        let std = Standardizer::fit(rows);
+        let z: Vec<Vec<f64>> = rows
+            .iter()
+            .map(|r| {
+                let mut o = vec![0.0; r.len()];
+                std.apply_into(r, &mut o);
+                o
+            })
+            .collect();
+        let lr = Logistic::fit(&z, labels, c)?;
+        let p: Vec<f64> = z.iter().map(|r| lr.probability(r)).collect();
+        let threshold = best_threshold(labels, &p);
+        Ok(Self {
+            object: object.to_string(),
+            tau_deg,
+            feature_names,
+            mean: std.mean,
+            scale: std.scale,
+            weights: lr.weights,
+            bias: lr.bias,
+            threshold,
+            c,
+            trained_on,
+        })
+    }
+
+    /// Failure probability of one feature row (columns as [`Detector::feature_names`]).
+    ///
+    /// # Errors
+    /// [`DetectorError::FeatureCount`] when the row's width differs from the detector's.
+    #[inline]
+    pub fn probability(&self, features: &[f64]) -> Result<f64, DetectorError> {
+        if features.len() != self.weights.len() {
+            return Err(DetectorError::FeatureCount {
+                object: self.object.clone(),
+                tau_deg: self.tau_deg,
+                expected: self.weights.len(),
+                actual: features.len(),
+            });
+        }
+        let z = self.bias
+            + features
+                .iter()
+                .zip(&self.weights)
+                .zip(self.mean.iter().zip(&self.scale))
+                .map(|((x, w), (m, s))| w * (x - m) / s)
+                .sum::<f64>();
+        Ok(if z >= 0.0 {
+            1.0 / (1.0 + (-z).exp())
+        } else {
+            let e = z.exp();
+            e / (1.0 + e)
+        })
+    }
+
+    /// The verdict at the detector's threshold: `true` = predicted failure.
+    pub fn is_failure(&self, probability: f64) -> bool {
+        probability >= self.threshold
+    }
+}
+
+/// The detectors of one object, one per τ: the content of `config/detectors/<object>.yaml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectorFile {
+    /// Object name.
+    pub object: String,
+    /// One detector per τ.
+    pub detectors: Vec<Detector>,
+}
+
+impl DetectorFile {
+    /// Writes the file as YAML.
+    ///
+    /// # Errors
+    /// [`DetectorError::Io`] when the file cannot be written.
+    pub fn save(&self, path: &Path) -> Result<(), DetectorError> {
+        let text = serde_yaml::to_string(self).map_err(|e| DetectorError::Format {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(path, text).map_err(|source| DetectorError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Reads a file written by [`DetectorFile::save`].
+    ///
+    /// # Errors
+    /// [`DetectorError::Io`] or [`DetectorError::Format`] (with the location of the problem).
+    pub fn load(path: &Path) -> Result<Self, DetectorError> {
+        let text = std::fs::read_to_string(path).map_err(|source| DetectorError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let file: Self = serde_yaml::from_str(&text).map_err(|e| DetectorError::Format {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        for d in &file.detectors {
+            let k = d.feature_names.len();
+            if d.mean.len() != k || d.scale.len() != k || d.weights.len() != k {
+                return Err(DetectorError::Format {
+                    path: path.display().to_string(),
+                    message: format!(
+                        "detector at τ = {}°: {} feature names but {} means, {} scales, {} weights",
+                        d.tau_deg,
+                        k,
+                        d.mean.len(),
+                        d.scale.len(),
+                        d.weights.len()
+                    ),
+                });
+            }
+        }
+        Ok(file)
+    }
+
+    /// The detector for τ (exact match, degrees).
+    ///
+    /// # Errors
+    /// [`DetectorError::MissingTau`] when the file has none for τ.
+    pub fn for_tau(&self, tau_deg: f64, path: &Path) -> Result<&Detector, DetectorError> {
+        self.detectors
+            .iter()
+            .find(|d| d.tau_deg == tau_deg)
+            .ok_or_else(|| DetectorError::MissingTau {
+                path: path.display().to_string(),
+                tau_deg,
+                available: self.detectors.iter().map(|d| d.tau_deg).collect(),
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn threshold_maximises_accuracy_plus_f1() {
+        let labels = [false, false, true, false, true, true];
+        let p = [0.1, 0.2, 0.3, 0.4, 0.8, 0.9];
+        // t = 0.3 → predicted {0.3, 0.4, 0.8, 0.9}: TP 3, FP 1 → acc 5/6, F1 6/7 (1.690);
+        // t = 0.8 → TP 2, FN 1: acc 5/6, F1 4/5 (1.633). Best is 0.3.
+        assert_eq!(best_threshold(&labels, &p), 0.3);
+    }
+
+    #[test]
+    fn train_predict_save_load() {
+        let rows: Vec<Vec<f64>> = (0..60)
+            .map(|i| vec![i as f64, ((i * 7) % 11) as f64])
+            .collect();
+        let labels: Vec<bool> = (0..60).map(|i| i > 30 || i % 9 == 0).collect();
+        let names = vec!["a".to_string(), "b".to_string()];
+        let d =
+            Detector::train("cat", 5.0, names, &rows, &labels, TrainingInfo::default()).unwrap();
+        let p_low = d.probability(&[2.0, 3.0]).unwrap();
+        let p_high = d.probability(&[55.0, 3.0]).unwrap();
+        assert!(p_low < 0.5 && p_high > 0.5);
+        assert!(matches!(
+            d.probability(&[1.0]),
+            Err(DetectorError::FeatureCount { .. })
+        ));
+        let dir = std::env::temp_dir().join(format!("metapose-det-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("cat.yaml");
+        let file = DetectorFile {
+            object: "cat".into(),
+            detectors: vec![d.clone()],
+        };
+        file.save(&path).unwrap();
+        let back = DetectorFile::load(&path).unwrap();
+        assert_eq!(back, file);
+        assert_eq!(
+            back.for_tau(5.0, &path)
+                .unwrap()
+                .probability(&[55.0, 3.0])
+                .unwrap(),
+            p_high
+        );
+        assert!(matches!(
+            back.for_tau(10.0, &path),
+            Err(DetectorError::MissingTau { .. })
+        ));
+        std::fs::write(&path, "object: cat\ndetectors: [{tau_deg: x}]").unwrap();
+        let err = DetectorFile::load(&path).unwrap_err().to_string();
+        assert!(err.contains("cat.yaml"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,297 @@
+//! Render-free Meta Pose features: the self-consistency of predicted keypoints under the PnP
+//! pose (paper §3.2).
+//!
+//! For K predicted keypoints x_i (px, undistorted image, OpenCV convention) with confidences s_i,
+//! model keypoints X_i (mm) and the PnP pose (R̂, t̂) with depth t_z (m):
+//! - `d_rel[i,j]  = t_z · ‖x_i − x_j‖` for every ordered pair i ≠ j (K² − K values, row-major
+//!   over (i, j) skipping the diagonal),
+//! - `d_repr[i]   = t_z · ‖x_i − π(K, R̂, t̂, X_i)‖` (K values),
+//! - `u[i]        = 1 − s_i` (K values).
+//!
+//! Multiplying pixel distances by t_z (in metres, so values are px·m) makes them independent of
+//! the object's distance: an object twice as far is half as large in the image. Every keypoint
+//! takes part, also those PnP left out. Column order is [`feature_names`]'s.
+
+use nalgebra::{Point2, Vector3};
+
+use crate::camera::Intrinsics;
+use crate::geometry::Pose;
+
+/// Why features could not be computed for a detection.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FeatureError {
+    /// The keypoint lists disagree in length with the object's model keypoints.
+    #[error("keypoint count mismatch: model has {model}, prediction has {predicted} points and {confidences} confidences")]
+    CountMismatch {
+        /// Model keypoints.
+        model: usize,
+        /// Predicted image keypoints.
+        predicted: usize,
+        /// Predicted confidences.
+        confidences: usize,
+    },
+    /// A predicted keypoint or confidence is NaN or infinite.
+    #[error("non-finite {what} for keypoint {index}")]
+    NonFinite {
+        /// "keypoint" or "confidence".
+        what: &'static str,
+        /// Keypoint index.
+        index: usize,
+    },
+    /// The pose has no positive depth, so the scale normalisation is undefined.
+    #[error("pose depth t_z = {t_z_mm} mm is not positive")]
+    NonPositiveDepth {
+        /// The pose's t_z, mm.
+        t_z_mm: f64,
+    },
+    /// A model keypoint is at or behind the camera under the pose.
+    #[error("model keypoint {index} projects from behind the camera under the pose")]
+    BehindCamera {
+        /// Keypoint index.
+        index: usize,
+    },
+}
+
+/// What the render-free features are computed from.
+#[derive(Debug, Clone, Copy)]
+pub struct FeatureInput<'a> {
+    /// Pinhole intrinsics of the undistorted image, px.
+    pub intrinsics: &'a Intrinsics,
+    /// The estimated pose (model → camera, mm).
+    pub pose: &'a Pose,
+    /// The object's model keypoints, mm, in model-card order.
+    pub model_keypoints_mm: &'a [Vector3<f64>],
+    /// Predicted keypoints, px, same order.
+    pub keypoints_px: &'a [Point2<f64>],
+    /// Predicted confidences s ∈ [0, 1] (heatmap peaks), same order.
+    pub confidences: &'a [f64],
+}
+
+/// Number of render-free features for K keypoints: (K² − K) + K + K = K² + K.
+pub const fn feature_count(k: usize) -> usize {
+    k * k + k
+}
+
+/// Column names for K keypoints: `d_rel[i,j]` (i ≠ j, row-major), then `d_repr[i]`, then `u[i]`.
+pub fn feature_names(k: usize) -> Vec<String> {
+    let mut names = Vec::with_capacity(feature_count(k));
+    for i in 0..k {
+        for j in 0..k {
+            if i != j {
+                names.push(format!("d_rel[{i},{j}]"));
+            }
+        }
+    }
+    names.extend((0..k).map(|i| format!("d_repr[{i}]")));
+    names.extend((0..k).map(|i| format!("u[{i}]")));
+    names
+}
+
+/// Writes the render-free features into `out` (cleared first), in [`feature_names`] order.
+///
+/// # Errors
+/// [`FeatureError`] for mismatched lengths, non-finite keypoints or confidences, t_z ≤ 0, or a
+/// model keypoint behind the camera.
+pub fn render_free_into(input: &FeatureInput<'_>, out: &mut Vec<f64>) -> Result<(), FeatureError> {
+    let k = input.model_keypoints_mm.len();
+    if input.keypoints_px.len() != k || input.confidences.len() != k {
+        return Err(FeatureError::CountMismatch {
+            model: k,
+            predicted: input.keypoints_px.len(),
+            confidences: input.confidences.len(),
+        });
+    }
+    for (index, (p, s)) in input.keypoints_px.iter().zip(input.confidences).enumerate() {
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return Err(FeatureError::NonFinite {
+                what: "keypoint",
+                index,
+            });
+        }
+        if !s.is_finite() {
+            return Err(FeatureError::NonFinite {
+                what: "confidence",
+                index,
+            });
+        }
+    }
+    let t_z_mm = input.pose.translation_mm.z;
+    if !(t_z_mm > 0.0) {
+        return Err(FeatureError::NonPositiveDepth { t_z_mm });
+    }
+    let t_z_m = t_z_mm * 1e-3;
+    out.clear();
+    out.reserve(feature_count(k));
+    let x = input.keypoints_px;
+    for i in 0..k {
+        for j in 0..k {
+            if i != j {
+                out.push(t_z_m * (x[i] - x[j]).norm());
+            }
+        }
+    }
+    for (i, model) in input.model_keypoints_mm.iter().enumerate() {
+        let proj = input
+            .intrinsics
+            .project(&input.pose.transform(model))
+            .ok_or(FeatureError::BehindCamera { index: i })?;
+        out.push(t_z_m * (x[i] - proj).norm());
+    }
+    out.extend(input.confidences.iter().map(|s| 1.0 - s));
+    Ok(())
+}
+
+/// The render-free features as a new vector; see [`render_free_into`].
+///
+/// # Errors
+/// As [`render_free_into`].
+pub fn render_free(input: &FeatureInput<'_>) -> Result<Vec<f64>, FeatureError> {
+    let mut out = Vec::new();
+    render_free_into(input, &mut out)?;
+    Ok(out)
+}
+
+/// The max-confidence baseline's score: u* = max_i (1 − s_i) (higher = more likely failure).
+pub fn max_uncertainty(confidences: &[f64]) -> f64 {
+    confidences
+        .iter()
+        .map(|s| 1.0 - s)
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix3;
+
+    /// A constructed 4-keypoint case computed by hand.
+    #[test]
+    fn hand_computed_four_keypoints() {
+        let k = Intrinsics::from_k(&[500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
+        // Identity rotation, object 2 m away: a model point (X, Y, 0) mm projects to
+        // (320 + X/4, 240 + Y/4) px.
+        let pose = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 2000.0));
+        let model = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(40.0, 0.0, 0.0),
+            Vector3::new(0.0, 40.0, 0.0),
+            Vector3::new(40.0, 40.0, 0.0),
+        ];
+        // Reprojections: (320, 240), (330, 240), (320, 250), (330, 250).
+        // Predictions: keypoint 3 is off by (3, 4) px → d_repr = 2 m · 5 px = 10.
+        let pred = [
+            Point2::new(320.0, 240.0),
+            Point2::new(330.0, 240.0),
+            Point2::new(320.0, 250.0),
+            Point2::new(333.0, 254.0),
+        ];
+        let conf = [0.9, 0.8, 0.75, 0.2];
+        let f = render_free(&FeatureInput {
+            intrinsics: &k,
+            pose: &pose,
+            model_keypoints_mm: &model,
+            keypoints_px: &pred,
+            confidences: &conf,
+        })
+        .unwrap();
+        assert_eq!(f.len(), 20);
+        assert_eq!(feature_names(4).len(), 20);
+        let d03 = 2.0 * (13.0f64 * 13.0 + 14.0 * 14.0).sqrt();
+        let d13 = 2.0 * (3.0f64 * 3.0 + 14.0 * 14.0).sqrt();
+        let d23 = 2.0 * (13.0f64 * 13.0 + 4.0 * 4.0).sqrt();
+        let d12 = 2.0 * 200.0f64.sqrt();
+        #[rustfmt::skip]
+        let expect = [
+            // d_rel[0,1], [0,2], [0,3], [1,0], [1,2], [1,3], [2,0], [2,1], [2,3], [3,0], [3,1], [3,2]
+            20.0, 20.0, d03, 20.0, d12, d13, 20.0, d12, d23, d03, d13, d23,
+            // d_repr[0..4]
+            0.0, 0.0, 0.0, 10.0,
+            // u[0..4]
+            0.1, 0.2, 0.25, 0.8,
+        ];
+        for (i, (a, b)) in f.iter().zip(expect.iter()).enumerate() {
+            assert!((a - b).abs() < 1e-12, "{}: {a} vs {b}", feature_names(4)[i]);
+        }
+        assert_eq!(feature_names(4)[2], "d_rel[0,3]");
+        assert_eq!(feature_names(4)[15], "d_repr[3]");
+        assert!((max_uncertainty(&conf) - 0.8).abs() < 1e-15);
+    }
+
+    #[test]
+    fn distance_normalisation_makes_features_scale_free() {
+        let k = Intrinsics::from_k(&[600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
+        let model = [
+            Vector3::new(30.0, -10.0, 5.0),
+            Vector3::new(-20.0, 25.0, -10.0),
+            Vector3::new(5.0, 5.0, 40.0),
+            Vector3::new(-15.0, -30.0, 20.0),
+        ];
+        let feats = |z: f64| {
+            let pose = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, z));
+            let pred: Vec<Point2<f64>> = model
+                .iter()
+                .map(|m| k.project(&pose.transform(m)).unwrap())
+                .collect();
+            render_free(&FeatureInput {
+                intrinsics: &k,
+                pose: &pose,
+                model_keypoints_mm: &model,
+                keypoints_px: &pred,
+                confidences: &[1.0; 4],
+            })
+            .unwrap()
+        };
+        // Far away (object depth ≪ distance), d_rel barely changes with distance.
+        let (a, b) = (feats(4000.0), feats(8000.0));
+        for i in 0..12 {
+            assert!(
+                (a[i] - b[i]).abs() < 0.02 * a[i],
+                "{i}: {} vs {}",
+                a[i],
+                b[i]
+            );
+        }
+    }
+
+    #[test]
+    fn bad_input_is_a_reason() {
+        let k = Intrinsics::from_k(&[600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
+        let model = [Vector3::zeros(); 4];
+        let pred = [Point2::new(1.0, 1.0); 4];
+        let mk = |pose: &Pose, pred: &[Point2<f64>], conf: &[f64]| {
+            render_free(&FeatureInput {
+                intrinsics: &k,
+                pose,
+                model_keypoints_mm: &model,
+                keypoints_px: pred,
+                confidences: conf,
+            })
+        };
+        let good = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 500.0));
+        let behind = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, -500.0));
+        assert!(matches!(
+            mk(&behind, &pred, &[1.0; 4]),
+            Err(FeatureError::NonPositiveDepth { .. })
+        ));
+        assert!(matches!(
+            mk(&good, &pred[..3], &[1.0; 4]),
+            Err(FeatureError::CountMismatch { .. })
+        ));
+        let mut nan = pred;
+        nan[1].x = f64::NAN;
+        assert_eq!(
+            mk(&good, &nan, &[1.0; 4]),
+            Err(FeatureError::NonFinite {
+                what: "keypoint",
+                index: 1
+            })
+        );
+        assert!(matches!(
+            mk(&good, &pred, &[1.0, f64::INFINITY, 1.0, 1.0]),
+            Err(FeatureError::NonFinite {
+                what: "confidence",
+                ..
+            })
+        ));
+    }
+}
