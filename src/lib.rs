@@ -17,4 +17,7 @@ pub mod detector;
 pub mod eval;
 pub mod features;
 pub mod geometry;
+pub mod keypoints;
+#[cfg(feature = "onnx")]
+pub mod pipeline;
 pub mod pnp;

@@ -1,0 +1,194 @@
+//! The keypoint network's model card, `models/keypoints.yaml` (written by `train/export.py`):
+//! what inference needs (input size, normalisation, heatmap size, channels) and the objects with
+//! their keypoints in mm, in channel order.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+/// Why a model card could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum CardError {
+    /// The card file cannot be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The card file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The card is not valid YAML of the expected shape.
+    #[error("{path}: {message}")]
+    Format {
+        /// The card file.
+        path: String,
+        /// serde_yaml's message, with the location.
+        message: String,
+    },
+    /// The card contradicts itself.
+    #[error("{path}: {message}")]
+    Inconsistent {
+        /// The card file.
+        path: String,
+        /// What disagrees.
+        message: String,
+    },
+}
+
+/// The network input as the card describes it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct InputSpec {
+    /// ONNX input name.
+    pub name: String,
+    /// Input height, px.
+    pub height: usize,
+    /// Input width, px.
+    pub width: usize,
+    /// Channel order (`RGB`).
+    pub channel_order: String,
+    /// Per-channel mean of `v / 255`.
+    pub mean: [f32; 3],
+    /// Per-channel standard deviation of `v / 255`.
+    pub std: [f32; 3],
+}
+
+/// The network output as the card describes it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct OutputSpec {
+    /// ONNX output name.
+    pub name: String,
+    /// Heatmap channels (all objects' keypoints).
+    pub channels: usize,
+    /// Heatmap height, cells.
+    pub height: usize,
+    /// Heatmap width, cells.
+    pub width: usize,
+}
+
+/// The crop rule: side = `factor · max(w, h)` of the box, centred on it.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct CropSpec {
+    /// Crop side over the box's longer side (1.25 in the paper).
+    pub factor: f64,
+}
+
+/// One object the network knows.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct CardObject {
+    /// BOP object id.
+    pub id: u32,
+    /// Object name.
+    pub name: String,
+    /// First heatmap channel of this object.
+    pub channel_start: usize,
+    /// Number of keypoints (channels) of this object.
+    pub channel_count: usize,
+    /// Keypoints in the model frame, mm, in channel order.
+    pub keypoints_mm: Vec<[f64; 3]>,
+}
+
+impl CardObject {
+    /// The keypoints as vectors, mm.
+    pub fn keypoints(&self) -> Vec<Vector3<f64>> {
+        self.keypoints_mm
+            .iter()
+            .map(|p| Vector3::from(*p))
+            .collect()
+    }
+}
+
+/// The parts of the model card inference uses.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ModelCard {
+    /// The ONNX file name, relative to the card's folder.
+    pub model: String,
+    /// Input tensor.
+    pub input: InputSpec,
+    /// Output tensor.
+    pub output: OutputSpec,
+    /// Crop rule.
+    pub crop: CropSpec,
+    /// Objects, with their channel ranges.
+    pub objects: Vec<CardObject>,
+}
+
+impl ModelCard {
+    /// Reads and checks a card.
+    ///
+    /// # Errors
+    /// [`CardError`] naming the file: unreadable, malformed, or inconsistent (channel ranges that
+    /// overlap or leave the output, keypoint counts that differ from channel counts, …).
+    pub fn load(path: &Path) -> Result<Self, CardError> {
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| CardError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let card: Self = serde_yaml::from_str(&text).map_err(|e| CardError::Format {
+            path: p.clone(),
+            message: e.to_string(),
+        })?;
+        card.check()
+            .map_err(|message| CardError::Inconsistent { path: p, message })?;
+        Ok(card)
+    }
+
+    fn check(&self) -> Result<(), String> {
+        if self.input.channel_order != "RGB" {
+            return Err(format!(
+                "channel_order {:?} (only RGB is supported)",
+                self.input.channel_order
+            ));
+        }
+        if self.input.height == 0
+            || self.input.width == 0
+            || self.output.height == 0
+            || self.output.width == 0
+        {
+            return Err("zero input or heatmap size".into());
+        }
+        if self.input.std.iter().any(|s| !(*s > 0.0)) {
+            return Err("normalisation std must be > 0".into());
+        }
+        if !(self.crop.factor > 0.0) {
+            return Err(format!("crop factor {} must be > 0", self.crop.factor));
+        }
+        let mut used = vec![false; self.output.channels];
+        for o in &self.objects {
+            if o.keypoints_mm.len() != o.channel_count {
+                return Err(format!(
+                    "object {} has {} keypoints but {} channels",
+                    o.name,
+                    o.keypoints_mm.len(),
+                    o.channel_count
+                ));
+            }
+            for c in o.channel_start..o.channel_start + o.channel_count {
+                match used.get_mut(c) {
+                    None => {
+                        return Err(format!(
+                            "object {} uses channel {c}, the output has {}",
+                            o.name, self.output.channels
+                        ))
+                    }
+                    Some(true) => return Err(format!("channel {c} is claimed twice")),
+                    Some(u) => *u = true,
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The object with this name or BOP id (as a string, as ROS `class_id`s carry it).
+    pub fn object(&self, name_or_id: &str) -> Option<&CardObject> {
+        self.objects
+            .iter()
+            .find(|o| o.name == name_or_id || o.id.to_string() == name_or_id)
+    }
+
+    /// The object with this BOP id.
+    pub fn object_by_id(&self, id: u32) -> Option<&CardObject> {
+        self.objects.iter().find(|o| o.id == id)
+    }
+}

@@ -1,0 +1,15 @@
+//! The keypoint network's side of the pipeline: the model card, the crop around a detection
+//! box, heatmap decoding (pure geometry, always built) and the onnxruntime session (feature
+//! `onnx`).
+
+pub mod card;
+pub mod crop;
+pub mod decode;
+#[cfg(feature = "onnx")]
+pub mod network;
+
+pub use card::{CardError, CardObject, ModelCard};
+pub use crop::{CropError, CropWindow, RgbView};
+pub use decode::{decode_channel, Peak};
+#[cfg(feature = "onnx")]
+pub use network::{CropRequest, KeypointNetwork, KeypointPrediction, NetworkError};

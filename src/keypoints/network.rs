@@ -1,0 +1,336 @@
+//! The keypoint network through onnxruntime (`ort`, loaded at run time): all crops of a frame
+//! in one batched run; the session, the input buffer and the output decoding reused across
+//! frames.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use nalgebra::Point2;
+use ort::session::Session;
+use ort::value::TensorRef;
+
+use super::card::{CardError, ModelCard};
+use super::crop::{resample_normalised, CropError, CropWindow, RgbView};
+use super::decode::decode_channel;
+
+/// Why the network could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum NetworkError {
+    /// The model card is unusable.
+    #[error(transparent)]
+    Card(#[from] CardError),
+    /// The onnxruntime shared library could not be found or loaded.
+    #[error("cannot load onnxruntime from {path}: {message}. Install it with `launch-free-scripts/setup.sh` (pip package onnxruntime into .venv) or point ORT_DYLIB_PATH at libonnxruntime.so")]
+    Runtime {
+        /// Library path tried.
+        path: String,
+        /// The loader's message.
+        message: String,
+    },
+    /// The model file is missing.
+    #[error("model {path} does not exist")]
+    MissingModel {
+        /// The model path.
+        path: String,
+    },
+    /// onnxruntime rejected the model or a run.
+    #[error("onnxruntime: {0}")]
+    Ort(String),
+    /// The model's inputs or outputs do not match the card.
+    #[error("model {path} does not match its card: {message}")]
+    Mismatch {
+        /// The model path.
+        path: String,
+        /// What differs.
+        message: String,
+    },
+    /// The object is not one the network knows.
+    #[error("object {object:?} is not in the model card (known: {known})")]
+    UnknownObject {
+        /// The requested name or id.
+        object: String,
+        /// The card's object names.
+        known: String,
+    },
+    /// A crop could not be taken.
+    #[error(transparent)]
+    Crop(#[from] CropError),
+}
+
+impl<T> From<ort::Error<T>> for NetworkError {
+    fn from(e: ort::Error<T>) -> Self {
+        Self::Ort(e.to_string())
+    }
+}
+
+/// The process-wide onnxruntime environment (one per process, as ort requires).
+static ENVIRONMENT: OnceLock<Result<ort::environment::Environment, (String, String)>> =
+    OnceLock::new();
+
+/// Finds the onnxruntime library: `ORT_DYLIB_PATH`, else the `onnxruntime` package in the
+/// repository's `.venv` (what `launch-free-scripts/setup.sh` installs).
+pub fn onnxruntime_library() -> PathBuf {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return PathBuf::from(p);
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/lib");
+    let found = std::fs::read_dir(&venv).ok().and_then(|dirs| {
+        dirs.flatten().find_map(|d| {
+            let capi = d.path().join("site-packages/onnxruntime/capi");
+            std::fs::read_dir(&capi).ok()?.flatten().find_map(|f| {
+                let name = f.file_name().to_string_lossy().to_string();
+                name.starts_with("libonnxruntime.so").then(|| f.path())
+            })
+        })
+    });
+    found.unwrap_or_else(|| PathBuf::from("libonnxruntime.so"))
+}
+
+fn environment() -> Result<&'static ort::environment::Environment, NetworkError> {
+    ENVIRONMENT
+        .get_or_init(|| {
+            let lib = onnxruntime_library();
+            let path = lib.display().to_string();
+            let builder = ort::init_from(&lib).map_err(|e| (path.clone(), e.to_string()))?;
+            builder
+                .with_name("metapose")
+                .build()
+                .map_err(|e| (path, e.to_string()))
+        })
+        .as_ref()
+        .map_err(|(path, message)| NetworkError::Runtime {
+            path: path.clone(),
+            message: message.clone(),
+        })
+}
+
+/// One crop to run: the card object (index into [`ModelCard::objects`]) and the box
+/// `[x, y, w, h]` in image px.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CropRequest {
+    /// Index of the object in the card.
+    pub object: usize,
+    /// Detection box `[x, y, w, h]`, image px (OpenCV convention).
+    pub bbox_px: [f64; 4],
+}
+
+/// The network's answer for one crop: every keypoint of the object, in card order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct KeypointPrediction {
+    /// The crop window used, image px.
+    pub window: CropWindow,
+    /// Keypoints, image px (OpenCV convention).
+    pub keypoints_px: Vec<Point2<f64>>,
+    /// Confidences s = heatmap peak values.
+    pub confidences: Vec<f64>,
+}
+
+/// The loaded keypoint network.
+pub struct KeypointNetwork {
+    session: Session,
+    card: ModelCard,
+    input: Vec<f32>,
+}
+
+impl std::fmt::Debug for KeypointNetwork {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("KeypointNetwork")
+            .field("model", &self.card.model)
+            .finish_non_exhaustive()
+    }
+}
+
+impl KeypointNetwork {
+    /// Loads the card at `card_path` and the model it names (beside the card), with `threads`
+    /// intra-op threads, and checks the model's input and output against the card.
+    ///
+    /// # Errors
+    /// [`NetworkError`] for a missing or inconsistent card or model, or a missing onnxruntime.
+    pub fn load(card_path: &Path, threads: usize) -> Result<Self, NetworkError> {
+        let card = ModelCard::load(card_path)?;
+        let model_path = card_path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(&card.model);
+        if !model_path.exists() {
+            return Err(NetworkError::MissingModel {
+                path: model_path.display().to_string(),
+            });
+        }
+        let env = environment()?;
+        let session = Session::builder(env)?
+            .with_intra_threads(threads.max(1))?
+            .with_inter_threads(1)?
+            .commit_from_file(&model_path)?;
+        let mismatch = |message: String| NetworkError::Mismatch {
+            path: model_path.display().to_string(),
+            message,
+        };
+        let input = session
+            .inputs()
+            .iter()
+            .find(|i| i.name() == card.input.name)
+            .ok_or_else(|| mismatch(format!("no input named {:?}", card.input.name)))?;
+        let expect_in = [3, card.input.height as i64, card.input.width as i64];
+        match input.dtype().tensor_shape() {
+            Some(s) if s.len() == 4 && s[1..] == expect_in => {}
+            other => {
+                return Err(mismatch(format!(
+                    "input shape {other:?}, card says [N, 3, {}, {}]",
+                    card.input.height, card.input.width
+                )))
+            }
+        }
+        let output = session
+            .outputs()
+            .iter()
+            .find(|o| o.name() == card.output.name)
+            .ok_or_else(|| mismatch(format!("no output named {:?}", card.output.name)))?;
+        let expect_out = [
+            card.output.channels as i64,
+            card.output.height as i64,
+            card.output.width as i64,
+        ];
+        match output.dtype().tensor_shape() {
+            Some(s) if s.len() == 4 && s[1..] == expect_out => {}
+            other => {
+                return Err(mismatch(format!(
+                    "output shape {other:?}, card says [N, {}, {}, {}]",
+                    card.output.channels, card.output.height, card.output.width
+                )))
+            }
+        }
+        Ok(Self {
+            session,
+            card,
+            input: Vec::new(),
+        })
+    }
+
+    /// The model card.
+    pub fn card(&self) -> &ModelCard {
+        &self.card
+    }
+
+    /// Index of an object in the card by name or BOP id.
+    ///
+    /// # Errors
+    /// [`NetworkError::UnknownObject`].
+    pub fn object_index(&self, name_or_id: &str) -> Result<usize, NetworkError> {
+        self.card
+            .objects
+            .iter()
+            .position(|o| o.name == name_or_id || o.id.to_string() == name_or_id)
+            .ok_or_else(|| NetworkError::UnknownObject {
+                object: name_or_id.to_string(),
+                known: self
+                    .card
+                    .objects
+                    .iter()
+                    .map(|o| o.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            })
+    }
+
+    /// Runs the network on a prepared input batch (N×3×H×W, normalised) and returns the
+    /// heatmaps (N×C×M×M, row-major).
+    ///
+    /// # Errors
+    /// [`NetworkError::Ort`] when onnxruntime fails.
+    pub fn run_raw(&mut self, input: &[f32], batch: usize) -> Result<Vec<f32>, NetworkError> {
+        run_batch(&mut self.session, &self.card, input, batch, <[f32]>::to_vec)
+    }
+
+    /// Predicts the keypoints of every requested crop of one image in one batched run.
+    ///
+    /// # Errors
+    /// [`NetworkError::Crop`] for a box without area or off the image (no crop of the batch is
+    /// run then: check boxes first with [`CropWindow::from_box`] to skip single ones), or
+    /// [`NetworkError::Ort`].
+    pub fn predict(
+        &mut self,
+        image: &RgbView<'_>,
+        requests: &[CropRequest],
+    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
+        image.check()?;
+        if requests.is_empty() {
+            return Ok(Vec::new());
+        }
+        let n = self.card.input.width;
+        let per = 3 * n * self.card.input.height;
+        let mut input = std::mem::take(&mut self.input);
+        input.resize(per * requests.len(), 0.0);
+        let mut windows = Vec::with_capacity(requests.len());
+        for (r, chunk) in requests.iter().zip(input.chunks_mut(per)) {
+            if r.object >= self.card.objects.len() {
+                self.input = input;
+                return Err(NetworkError::UnknownObject {
+                    object: format!("index {}", r.object),
+                    known: format!("{} objects", self.card.objects.len()),
+                });
+            }
+            let win =
+                CropWindow::from_box(r.bbox_px, self.card.crop.factor, image.width, image.height)?;
+            resample_normalised(
+                image,
+                &win,
+                n,
+                self.card.input.mean,
+                self.card.input.std,
+                chunk,
+            );
+            windows.push(win);
+        }
+        let (c_total, m_h, m_w) = (
+            self.card.output.channels,
+            self.card.output.height,
+            self.card.output.width,
+        );
+        let cell = m_h * m_w;
+        let objects = &self.card.objects;
+        let mut preds = Vec::with_capacity(requests.len());
+        let result = run_batch(
+            &mut self.session,
+            &self.card,
+            &input,
+            requests.len(),
+            |data| {
+                for (b, (r, win)) in requests.iter().zip(&windows).enumerate() {
+                    let obj = &objects[r.object];
+                    let mut kps = Vec::with_capacity(obj.channel_count);
+                    let mut conf = Vec::with_capacity(obj.channel_count);
+                    for k in 0..obj.channel_count {
+                        let off = (b * c_total + obj.channel_start + k) * cell;
+                        let peak = decode_channel(&data[off..off + cell], m_w, m_h);
+                        // Square heatmaps: M is the grid size along both axes.
+                        kps.push(win.grid_to_image(peak.position, m_w));
+                        conf.push(f64::from(peak.value));
+                    }
+                    preds.push(KeypointPrediction {
+                        window: *win,
+                        keypoints_px: kps,
+                        confidences: conf,
+                    });
+                }
+            },
+        );
+        self.input = input;
+        result.map(|()| preds)
+    }
+}
+
+/// One onnxruntime run over a prepared batch; `read` sees the heatmaps (N×C×M×M) in place.
+fn run_batch<R>(
+    session: &mut Session,
+    card: &ModelCard,
+    input: &[f32],
+    batch: usize,
+    read: impl FnOnce(&[f32]) -> R,
+) -> Result<R, NetworkError> {
+    let (h, w) = (card.input.height, card.input.width);
+    let tensor = TensorRef::from_array_view(([batch, 3, h, w], input))?;
+    let outputs = session.run(ort::inputs![card.input.name.as_str() => tensor])?;
+    let (_, data) = outputs[card.output.name.as_str()].try_extract_tensor::<f32>()?;
+    Ok(read(data))
+}

@@ -1,0 +1,320 @@
+//! The one pipeline every front end (live node, bag replay, dataset evaluation) runs:
+//! frame → crops → keypoint network (one batched run) → PnP → features → detector →
+//! exactly one [`ObjectResult`] per input detection, scored or carrying the reason it was not.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::time::Instant;
+
+use nalgebra::{Point2, Vector3};
+
+use crate::camera::Camera;
+use crate::detector::{DetectorError, DetectorFile};
+use crate::features::{render_free_into, FeatureInput};
+use crate::geometry::Pose;
+use crate::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
+use crate::pnp::{solve_ransac, PnpParams, PnpProblem};
+
+/// A 2D detection box entering the pipeline.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection2D {
+    /// Object name or BOP id as a string (ROS `class_id`).
+    pub class_id: String,
+    /// Box `[x, y, w, h]`, image px (OpenCV convention).
+    pub bbox_px: [f64; 4],
+}
+
+/// One camera frame: the image, its camera and the detections in it.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    /// RGB image.
+    pub image: RgbView<'a>,
+    /// Camera model (intrinsics + distortion) of the image.
+    pub camera: &'a Camera,
+    /// Detections, in input order.
+    pub detections: &'a [Detection2D],
+}
+
+/// Why a detection was not scored (or `Ok`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "snake_case", tag = "status", content = "reason")]
+pub enum Status {
+    /// Scored: pose, failure probability and verdict are set.
+    Ok,
+    /// Pose estimated, but no failure detector for this object and τ.
+    NoDetector,
+    /// The network does not know the object.
+    UnknownObject,
+    /// The box cannot be cropped (no area, off the image, non-finite).
+    BadBox(String),
+    /// Fewer than 4 keypoints above the confidence threshold.
+    TooFewKeypoints,
+    /// PnP failed (degenerate keypoints, no consensus, …).
+    PnpFailed(String),
+    /// Features could not be computed.
+    FeatureFailed(String),
+}
+
+impl Status {
+    /// A short machine-readable name (`ok`, `no_detector`, …) for counters and reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::NoDetector => "no_detector",
+            Status::UnknownObject => "unknown_object",
+            Status::BadBox(_) => "bad_box",
+            Status::TooFewKeypoints => "too_few_keypoints",
+            Status::PnpFailed(_) => "pnp_failed",
+            Status::FeatureFailed(_) => "feature_failed",
+        }
+    }
+}
+
+/// Per-stage durations of one detection, µs (the batched network time is split evenly).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Timings {
+    /// Crop + inference + decode, this detection's share of the batch.
+    pub keypoints_us: f64,
+    /// PnP RANSAC + refinement.
+    pub pnp_us: f64,
+    /// Feature computation.
+    pub features_us: f64,
+    /// Detector evaluation.
+    pub detector_us: f64,
+}
+
+/// The pipeline's answer for one detection.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectResult {
+    /// Index of the detection in the frame's input order.
+    pub detection: usize,
+    /// The class id as given.
+    pub class_id: String,
+    /// BOP object id, when the object is known.
+    pub obj_id: Option<u32>,
+    /// Keypoints (px, distorted image as the network saw it) and confidences, card order.
+    pub keypoints: Vec<(Point2<f64>, f64)>,
+    /// The PnP pose (model → camera, mm), when solved.
+    pub pose: Option<Pose>,
+    /// Indices of the PnP inliers.
+    pub inliers: Vec<usize>,
+    /// Failure probability P(rotation error > τ), when scored.
+    pub p_fail: Option<f64>,
+    /// The detector's decision threshold t*.
+    pub threshold: Option<f64>,
+    /// `Some(true)` = predicted failure, `Some(false)` = accepted.
+    pub failed: Option<bool>,
+    /// Scored, or why not.
+    pub status: Status,
+    /// Stage timings.
+    pub timings: Timings,
+}
+
+/// Pipeline settings.
+#[derive(Debug, Clone)]
+pub struct PipelineConfig {
+    /// Keypoints with confidence above this take part in PnP (0.3, as the paper).
+    pub min_confidence: f64,
+    /// PnP RANSAC settings.
+    pub pnp: PnpParams,
+    /// τ of the detectors to apply, degrees.
+    pub tau_deg: f64,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            min_confidence: 0.3,
+            pnp: PnpParams::default(),
+            tau_deg: 5.0,
+        }
+    }
+}
+
+/// The pipeline: network, detectors and settings, reused across frames.
+#[derive(Debug)]
+pub struct Pipeline {
+    network: KeypointNetwork,
+    detectors: HashMap<String, DetectorFile>,
+    config: PipelineConfig,
+    features: Vec<f64>,
+}
+
+impl Pipeline {
+    /// A pipeline over a loaded network, without detectors (poses only).
+    pub fn new(network: KeypointNetwork, config: PipelineConfig) -> Self {
+        Self {
+            network,
+            detectors: HashMap::new(),
+            config,
+            features: Vec::new(),
+        }
+    }
+
+    /// Loads `<dir>/<object>.yaml` for every object of the model card that has one.
+    ///
+    /// # Errors
+    /// [`DetectorError`] for a file that exists but cannot be read.
+    pub fn load_detectors(&mut self, dir: &Path) -> Result<usize, DetectorError> {
+        for o in &self.network.card().objects {
+            let path = dir.join(format!("{}.yaml", o.name));
+            if path.exists() {
+                self.detectors
+                    .insert(o.name.clone(), DetectorFile::load(&path)?);
+            }
+        }
+        Ok(self.detectors.len())
+    }
+
+    /// The network (its card names the objects).
+    pub fn network(&self) -> &KeypointNetwork {
+        &self.network
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &PipelineConfig {
+        &self.config
+    }
+
+    /// Runs the pipeline on one frame.
+    ///
+    /// # Errors
+    /// [`NetworkError`] only for failures that concern the whole frame (onnxruntime failing, an
+    /// image buffer shorter than its size); every per-detection problem is a [`Status`].
+    pub fn process(&mut self, frame: &Frame<'_>) -> Result<Vec<ObjectResult>, NetworkError> {
+        frame.image.check()?;
+        let card = self.network.card();
+        let mut results: Vec<ObjectResult> = frame
+            .detections
+            .iter()
+            .enumerate()
+            .map(|(i, d)| ObjectResult {
+                detection: i,
+                class_id: d.class_id.clone(),
+                obj_id: card.object(&d.class_id).map(|o| o.id),
+                keypoints: Vec::new(),
+                pose: None,
+                inliers: Vec::new(),
+                p_fail: None,
+                threshold: None,
+                failed: None,
+                status: Status::Ok,
+                timings: Timings::default(),
+            })
+            .collect();
+        let mut requests = Vec::new();
+        let mut owners = Vec::new();
+        for (i, d) in frame.detections.iter().enumerate() {
+            let Ok(object) = self.network.object_index(&d.class_id) else {
+                results[i].status = Status::UnknownObject;
+                continue;
+            };
+            if let Err(e) = CropWindow::from_box(
+                d.bbox_px,
+                card.crop.factor,
+                frame.image.width,
+                frame.image.height,
+            ) {
+                results[i].status = Status::BadBox(e.to_string());
+                continue;
+            }
+            requests.push(CropRequest {
+                object,
+                bbox_px: d.bbox_px,
+            });
+            owners.push(i);
+        }
+        let t0 = Instant::now();
+        let preds = self.network.predict(&frame.image, &requests)?;
+        let share_us = t0.elapsed().as_secs_f64() * 1e6 / requests.len().max(1) as f64;
+        let intrinsics = frame.camera.intrinsics;
+        for ((req, pred), &i) in requests.iter().zip(preds).zip(&owners) {
+            let r = &mut results[i];
+            r.timings.keypoints_us = share_us;
+            let obj = &self.network.card().objects[req.object];
+            let model: Vec<Vector3<f64>> = obj.keypoints();
+            // PnP and features work on undistorted pixels.
+            let undistorted: Vec<Point2<f64>> = pred
+                .keypoints_px
+                .iter()
+                .map(|p| frame.camera.undistort_pixel(*p))
+                .collect();
+            r.keypoints = pred
+                .keypoints_px
+                .iter()
+                .copied()
+                .zip(pred.confidences.iter().copied())
+                .collect();
+            let weights: Vec<f64> = pred
+                .confidences
+                .iter()
+                .map(|&s| {
+                    if s > self.config.min_confidence {
+                        1.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            if weights.iter().filter(|&&w| w > 0.0).count() < crate::pnp::MIN_POINTS {
+                r.status = Status::TooFewKeypoints;
+                continue;
+            }
+            let t1 = Instant::now();
+            let sol = solve_ransac(
+                &PnpProblem {
+                    intrinsics: &intrinsics,
+                    object_points_mm: &model,
+                    image_points_px: &undistorted,
+                    weights: Some(&weights),
+                },
+                &self.config.pnp,
+            );
+            r.timings.pnp_us = t1.elapsed().as_secs_f64() * 1e6;
+            let sol = match sol {
+                Ok(s) => s,
+                Err(e) => {
+                    r.status = Status::PnpFailed(e.to_string());
+                    continue;
+                }
+            };
+            r.pose = Some(sol.pose);
+            r.inliers = sol.inliers;
+            let t2 = Instant::now();
+            let feat = render_free_into(
+                &FeatureInput {
+                    intrinsics: &intrinsics,
+                    pose: &sol.pose,
+                    model_keypoints_mm: &model,
+                    keypoints_px: &undistorted,
+                    confidences: &pred.confidences,
+                },
+                &mut self.features,
+            );
+            r.timings.features_us = t2.elapsed().as_secs_f64() * 1e6;
+            if let Err(e) = feat {
+                r.status = Status::FeatureFailed(e.to_string());
+                continue;
+            }
+            let Some(det) = self.detectors.get(&obj.name).and_then(|f| {
+                f.detectors
+                    .iter()
+                    .find(|d| d.tau_deg == self.config.tau_deg)
+            }) else {
+                r.status = Status::NoDetector;
+                continue;
+            };
+            let t3 = Instant::now();
+            match det.probability(&self.features) {
+                Ok(p) => {
+                    r.p_fail = Some(p);
+                    r.threshold = Some(det.threshold);
+                    r.failed = Some(det.is_failure(p));
+                }
+                Err(e) => r.status = Status::FeatureFailed(e.to_string()),
+            }
+            r.timings.detector_us = t3.elapsed().as_secs_f64() * 1e6;
+        }
+        Ok(results)
+    }
+}
