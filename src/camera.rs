@@ -154,7 +154,7 @@ impl Intrinsics {
     /// camera (z ≤ 0 or non-finite).
     #[inline]
     pub fn project(&self, p_cam: &Vector3<f64>) -> Option<Point2<f64>> {
-        if !(p_cam.z > 0.0) || !p_cam.x.is_finite() || !p_cam.y.is_finite() {
+        if p_cam.z.is_nan() || p_cam.z <= 0.0 || !p_cam.x.is_finite() || !p_cam.y.is_finite() {
             return None;
         }
         Some(self.normalized_to_pixel(Point2::new(p_cam.x / p_cam.z, p_cam.y / p_cam.z)))
@@ -334,7 +334,7 @@ impl Camera {
     /// Projects a camera-frame point to (distorted) pixels; `None` behind the camera.
     #[inline]
     pub fn project(&self, p_cam: &Vector3<f64>) -> Option<Point2<f64>> {
-        if !(p_cam.z > 0.0) {
+        if p_cam.z.is_nan() || p_cam.z <= 0.0 {
             return None;
         }
         let n = Point2::new(p_cam.x / p_cam.z, p_cam.y / p_cam.z);

@@ -338,7 +338,7 @@ mod tests {
         fn error_of_composed_rotation_is_its_angle(
             ax in -1.0f64..1.0, ay in -1.0f64..1.0, az in -1.0f64..1.0,
             bx in -1.0f64..1.0, by in -1.0f64..1.0, bz in -1.0f64..1.0,
-            angle in 0.0f64..3.14159,
+            angle in 0.0f64..(std::f64::consts::PI - 3e-6),
         ) {
             prop_assume!(Vector3::new(ax, ay, az).norm() > 1e-3);
             prop_assume!(Vector3::new(bx, by, bz).norm() > 1e-3);

@@ -12,3 +12,6 @@
 
 pub mod camera;
 pub mod geometry;
+pub mod mesh;
+#[cfg(feature = "render")]
+pub mod render;
