@@ -144,6 +144,7 @@ fn main() {
                 near_mm: 50.0,
                 far_mm: 5000.0,
                 background_rgb: [0, 0, 0],
+                silhouette_margin_px: 0,
             };
             let t0 = Instant::now();
             px = f(&mut r, &view);

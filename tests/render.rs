@@ -49,6 +49,7 @@ fn view<'a>(k: Intrinsics, instances: &'a [Instance], light: Light) -> View<'a> 
         near_mm: 10.0,
         far_mm: 10_000.0,
         background_rgb: [0, 0, 0],
+        silhouette_margin_px: 0,
     }
 }
 
@@ -439,7 +440,7 @@ fn silhouettes_equal_each_instance_rendered_alone() {
                     "id {} pixel ({u}, {vv})",
                     s.id
                 );
-                let (ds, dr) = (s.depth_at(u, vv), solo.depth_mm[i]);
+                let (ds, dr) = (s.depth_at(u as i64, vv as i64), solo.depth_mm[i]);
                 assert!(
                     (ds - dr).abs() < 1e-3,
                     "id {} ({u}, {vv}): {ds} vs {dr}",
@@ -454,6 +455,7 @@ fn silhouettes_equal_each_instance_rendered_alone() {
             }
         }
         assert_eq!(s.pixel_count(), mask.iter().filter(|&&m| m).count());
+        assert_eq!(s.pixel_count_in_image(W, H), s.pixel_count());
     }
     assert!(sils[3].rect.width == 0 && sils[3].depth_mm.is_empty());
     assert!(sils[2].rect.x == 0 && sils[2].pixel_count() > 100);
@@ -540,4 +542,48 @@ fn bad_views_are_errors_not_panics() {
     // An empty view renders the background.
     let out = r.render(&view(k(), &[], Light::default())).unwrap();
     assert!(out.ids.iter().all(|&i| i == 0) && out.depth_mm.iter().all(|&d| d == 0.0));
+}
+
+#[test]
+fn silhouette_margin_reveals_the_part_outside_the_image() {
+    let mut r = renderer();
+    let cube = r.add_mesh(&Mesh::cuboid_mm([60.0, 40.0, 80.0])).unwrap();
+    let rot = axis_angle(Vector3::new(1.0, 2.0, 0.5).normalize(), 0.9);
+    // Cut off by the left and top edges.
+    let inst = [Instance {
+        mesh: cube,
+        pose: Pose::new(rot, Vector3::new(-270.0, -200.0, 500.0)),
+        id: 4,
+    }];
+    let mut v = view(k(), &inst, Light::default());
+    let clipped = r.render_silhouettes(&v).unwrap().remove(0);
+    v.silhouette_margin_px = 200;
+    let wide = r.render_silhouettes(&v).unwrap().remove(0);
+    let bb = wide.mask_bbox().unwrap();
+    assert!(bb.x < 0 && bb.y < 0, "{bb:?}");
+    let cb = clipped.mask_bbox().unwrap();
+    assert_eq!((cb.x, cb.y), (0, 0));
+    assert!(wide.pixel_count() > clipped.pixel_count());
+    assert_eq!(wide.pixel_count_in_image(W, H), clipped.pixel_count());
+    assert_eq!(wide.full_mask(W, H), clipped.full_mask(W, H));
+    // The tight box of the whole object matches the projected cube corners' hull.
+    let kk = k();
+    let half = [30.0, 20.0, 40.0];
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for i in 0..8 {
+        let c = Vector3::new(
+            if i & 1 == 0 { -half[0] } else { half[0] },
+            if i & 2 == 0 { -half[1] } else { half[1] },
+            if i & 4 == 0 { -half[2] } else { half[2] },
+        );
+        let p = kk.project(&inst[0].pose.transform(&c)).unwrap();
+        u0 = u0.min(p.x);
+        v0 = v0.min(p.y);
+        u1 = u1.max(p.x);
+        v1 = v1.max(p.y);
+    }
+    assert_eq!(bb.x as f64, u0.ceil());
+    assert_eq!(bb.y as f64, v0.ceil());
+    assert_eq!((bb.x + bb.width as i32 - 1) as f64, u1.floor());
+    assert_eq!((bb.y + bb.height as i32 - 1) as f64, v1.floor());
 }

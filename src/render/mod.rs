@@ -188,6 +188,10 @@ pub struct View<'a> {
     pub far_mm: f32,
     /// Colour of pixels where nothing is drawn.
     pub background_rgb: [u8; 3],
+    /// Silhouettes are rendered over the image grown by this many pixels on every side, so
+    /// that the part of an object outside the image is known too (BOP `bbox_obj` is the box of
+    /// the whole projected object); 0 clips them to the image. No effect on the main render.
+    pub silhouette_margin_px: u32,
 }
 
 /// A rendered frame. All images are `width × height`, row-major from the top-left pixel.
@@ -212,17 +216,33 @@ impl RenderOutput {
     }
 }
 
-/// Integer pixel rectangle `[x, x + width) × [y, y + height)` of the full image.
+/// Integer pixel rectangle `[x, x + width) × [y, y + height)` in full-image pixel
+/// coordinates; `x`, `y` may be negative when a silhouette margin reaches past the image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct PixelRect {
     /// Left column, px.
-    pub x: u32,
+    pub x: i32,
     /// Top row, px.
-    pub y: u32,
+    pub y: i32,
     /// Width, px (0 = empty).
     pub width: u32,
     /// Height, px (0 = empty).
     pub height: u32,
+}
+
+impl PixelRect {
+    /// True when the rectangle holds no pixel.
+    pub fn is_empty(&self) -> bool {
+        self.width == 0 || self.height == 0
+    }
+
+    /// True when pixel (u, v) lies inside.
+    pub fn contains(&self, u: i64, v: i64) -> bool {
+        u >= self.x as i64
+            && v >= self.y as i64
+            && u < self.x as i64 + self.width as i64
+            && v < self.y as i64 + self.height as i64
+    }
 }
 
 /// One instance rendered alone (unoccluded), cropped to a window that contains it.
@@ -230,8 +250,9 @@ pub struct PixelRect {
 /// `depth_mm` covers only `rect` (row-major, `rect.width × rect.height`): pixel (u, v) of the
 /// full image is `depth_mm[(v − rect.y) · rect.width + (u − rect.x)]` when inside `rect`, and
 /// has no surface when outside it. The mask is `depth_mm > 0`. `rect` is a conservative window
-/// (the projected bounding box of the mesh plus a pixel, clipped to the image), not the tight
-/// bounding box of the mask; an instance entirely outside the image has an empty `rect`.
+/// (the projected bounding box of the mesh plus a pixel, clipped to the image grown by
+/// [`View::silhouette_margin_px`] on every side), not the tight bounding box of the mask; an
+/// instance entirely outside that area, or behind the camera, has an empty `rect`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Silhouette {
     /// The instance's id.
@@ -245,32 +266,68 @@ pub struct Silhouette {
 }
 
 impl Silhouette {
-    /// Depth at a full-image pixel (0 outside the window or off the surface), mm.
-    pub fn depth_at(&self, u: u32, v: u32) -> f32 {
+    /// Depth at a full-image pixel (may be outside the image when a margin was asked for), mm;
+    /// 0 outside the window or off the surface.
+    pub fn depth_at(&self, u: i64, v: i64) -> f32 {
         let r = &self.rect;
-        if u < r.x || v < r.y || u >= r.x + r.width || v >= r.y + r.height {
+        if !r.contains(u, v) {
             return 0.0;
         }
-        self.depth_mm[((v - r.y) * r.width + (u - r.x)) as usize]
+        self.depth_mm[((v - r.y as i64) * r.width as i64 + (u - r.x as i64)) as usize]
     }
 
-    /// Number of pixels the instance covers (`px_count_all` in BOP's `scene_gt_info.json`).
+    /// Pixels the instance covers inside the `width × height` image (BOP `px_count_all`).
+    pub fn pixel_count_in_image(&self, width: u32, height: u32) -> usize {
+        self.covered()
+            .filter(|&(u, v)| u >= 0 && v >= 0 && u < width as i64 && v < height as i64)
+            .count()
+    }
+
+    /// Pixels the instance covers, margin included.
     pub fn pixel_count(&self) -> usize {
         self.depth_mm.iter().filter(|&&d| d > 0.0).count()
     }
 
-    /// The full-image mask, row-major `width × height`, true where the instance covers a pixel.
+    /// Tight bounding box of the covered pixels, margin included (BOP `bbox_obj` when rendered
+    /// with a margin), `None` when nothing is covered.
+    pub fn mask_bbox(&self) -> Option<PixelRect> {
+        let (mut x0, mut y0, mut x1, mut y1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+        for (u, v) in self.covered() {
+            x0 = x0.min(u);
+            y0 = y0.min(v);
+            x1 = x1.max(u);
+            y1 = y1.max(v);
+        }
+        (x0 <= x1).then(|| PixelRect {
+            x: x0 as i32,
+            y: y0 as i32,
+            width: (x1 - x0 + 1) as u32,
+            height: (y1 - y0 + 1) as u32,
+        })
+    }
+
+    /// Full-image pixels (u, v) the instance covers, row by row.
+    pub fn covered(&self) -> impl Iterator<Item = (i64, i64)> + '_ {
+        let r = self.rect;
+        self.depth_mm
+            .iter()
+            .enumerate()
+            .filter(|(_, &d)| d > 0.0)
+            .map(move |(i, _)| {
+                (
+                    r.x as i64 + (i % r.width as usize) as i64,
+                    r.y as i64 + (i / r.width as usize) as i64,
+                )
+            })
+    }
+
+    /// The mask inside the `width × height` image, row-major, true where the instance covers
+    /// a pixel (BOP `mask/`).
     pub fn full_mask(&self, width: u32, height: u32) -> Vec<bool> {
         let mut m = vec![false; width as usize * height as usize];
-        let r = &self.rect;
-        for y in 0..r.height {
-            for x in 0..r.width {
-                if self.depth_mm[(y * r.width + x) as usize] > 0.0 {
-                    let (u, v) = (r.x + x, r.y + y);
-                    if u < width && v < height {
-                        m[v as usize * width as usize + u as usize] = true;
-                    }
-                }
+        for (u, v) in self.covered() {
+            if u >= 0 && v >= 0 && u < width as i64 && v < height as i64 {
+                m[v as usize * width as usize + u as usize] = true;
             }
         }
         m
@@ -387,14 +444,30 @@ impl Renderer {
     /// `launch-free-scripts/env-render.sh`), [`RenderError::RequestDevice`],
     /// [`RenderError::BadSize`].
     pub fn new(width: u32, height: u32) -> Result<Self, RenderError> {
+        // Vulkan first; GL (EGL) only when Vulkan offers nothing: initialising EGL without a
+        // display is slow and prints warnings. `WGPU_BACKEND` restricts the set.
         let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
         desc.backends = wgpu::Backends::VULKAN | wgpu::Backends::GL;
-        let desc = desc.with_env();
-        let backends = desc.backends;
-        let instance = wgpu::Instance::new(desc);
-        let mut adapters = pollster::block_on(instance.enumerate_adapters(backends));
-        adapters.sort_by_key(|a| rank(&a.get_info()));
-        let Some(adapter) = adapters.into_iter().next() else {
+        let backends = desc.with_env().backends;
+        let mut found = None;
+        for b in [
+            backends & wgpu::Backends::VULKAN,
+            backends - wgpu::Backends::VULKAN,
+        ] {
+            if b.is_empty() {
+                continue;
+            }
+            let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
+            desc.backends = b;
+            let instance = wgpu::Instance::new(desc);
+            let mut adapters = pollster::block_on(instance.enumerate_adapters(b));
+            adapters.sort_by_key(|a| rank(&a.get_info()));
+            if let Some(a) = adapters.into_iter().next() {
+                found = Some((instance, a));
+                break;
+            }
+        }
+        let Some((instance, adapter)) = found else {
             return Err(RenderError::NoAdapter {
                 details: format!(
                     "no adapter for backends {backends:?}; VK_ICD_FILENAMES={:?}",
@@ -934,11 +1007,11 @@ impl Renderer {
                     &self.meshes[inst.mesh.0].bbox,
                     &inst.pose,
                     k,
-                    w,
-                    h,
+                    [w, h],
+                    view.silhouette_margin_px,
                     view.near_mm,
                 );
-                if r.width == 0 || r.height == 0 || self.meshes[inst.mesh.0].index_count == 0 {
+                if r.is_empty() || self.meshes[inst.mesh.0].index_count == 0 {
                     empty.push((i, PixelRect::default()));
                 } else {
                     rects.push((i, r));
@@ -946,29 +1019,37 @@ impl Renderer {
             }
             let mut order: Vec<usize> = (0..rects.len()).collect();
             order.sort_by_key(|&j| std::cmp::Reverse(rects[j].1.height));
-            let atlas_w = w;
-            let (mut x, mut y, mut shelf) = (0u32, 0u32, 0u32);
-            for j in order {
-                let (i, r) = rects[j];
-                if x + r.width > atlas_w {
-                    x = 0;
-                    y += shelf;
-                    shelf = 0;
+            // Shelf packing, the atlas as wide as the widest window could be; wider when that
+            // would make it too tall.
+            let base_w = (w + 2 * view.silhouette_margin_px).min(self.max_side);
+            for atlas_w in [base_w, self.max_side] {
+                tiles.clear();
+                let (mut x, mut y, mut shelf) = (0u32, 0u32, 0u32);
+                for &j in &order {
+                    let (i, r) = rects[j];
+                    if x + r.width > atlas_w {
+                        x = 0;
+                        y += shelf;
+                        shelf = 0;
+                    }
+                    tiles.push((i, r, [x, y]));
+                    x += r.width;
+                    shelf = shelf.max(r.height);
                 }
-                tiles.push((i, r, [x, y]));
-                x += r.width;
-                shelf = shelf.max(r.height);
-            }
-            let atlas_h = y + shelf;
-            if !tiles.is_empty() {
-                if atlas_h > self.max_side {
+                let atlas_h = y + shelf;
+                if atlas_h <= self.max_side {
+                    if !tiles.is_empty() {
+                        self.ensure_atlas(atlas_w, atlas_h);
+                    }
+                    break;
+                }
+                if atlas_w == self.max_side {
                     return Err(RenderError::BadSize {
                         width: atlas_w,
                         height: atlas_h,
                         max: self.max_side,
                     });
                 }
-                self.ensure_atlas(atlas_w, atlas_h);
             }
         }
 
@@ -1344,21 +1425,24 @@ impl GpuVertex {
 }
 
 /// Conservative image window of a mesh at a pose: its model bounding box projected, widened by
-/// a pixel and clipped to the image; the whole image when a corner is not in front of the near
-/// plane; empty when it misses the image.
+/// a pixel and clipped to the image grown by `margin` px per side; that whole area when a
+/// corner is not in front of the near plane; empty when it misses the area or lies behind.
 fn window(
     bbox: &BoundingBox,
     pose: &Pose,
     k: &Intrinsics,
-    width: u32,
-    height: u32,
+    size: [u32; 2],
+    margin: u32,
     near_mm: f32,
 ) -> PixelRect {
-    let full = PixelRect {
-        x: 0,
-        y: 0,
-        width,
-        height,
+    let m = margin as f64;
+    let (lo_u, lo_v) = (-m, -m);
+    let (hi_u, hi_v) = (size[0] as f64 + m, size[1] as f64 + m);
+    let area = PixelRect {
+        x: -(margin as i32),
+        y: -(margin as i32),
+        width: size[0] + 2 * margin,
+        height: size[1] + 2 * margin,
     };
     let corners = bbox.corners_mm().map(|c| pose.transform(&c));
     let behind = corners.iter().filter(|p| p.z <= near_mm as f64).count();
@@ -1366,12 +1450,12 @@ fn window(
         return PixelRect::default();
     }
     if behind > 0 {
-        return full;
+        return area;
     }
     let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     for p in &corners {
         let Some(px) = k.project(p) else {
-            return full;
+            return area;
         };
         u0 = u0.min(px.x);
         v0 = v0.min(px.y);
@@ -1379,16 +1463,16 @@ fn window(
         v1 = v1.max(px.y);
     }
     // Pixels whose centres can be covered: ceil(u0)..=floor(u1); one pixel of margin each side.
-    let x0 = (u0.floor() - 1.0).max(0.0);
-    let y0 = (v0.floor() - 1.0).max(0.0);
-    let x1 = (u1.ceil() + 2.0).min(width as f64);
-    let y1 = (v1.ceil() + 2.0).min(height as f64);
-    if x1 <= x0 || y1 <= y0 {
+    let x0 = (u0.floor() - 1.0).max(lo_u);
+    let y0 = (v0.floor() - 1.0).max(lo_v);
+    let x1 = (u1.ceil() + 2.0).min(hi_u);
+    let y1 = (v1.ceil() + 2.0).min(hi_v);
+    if !(x1 > x0 && y1 > y0) {
         return PixelRect::default();
     }
     PixelRect {
-        x: x0 as u32,
-        y: y0 as u32,
+        x: x0 as i32,
+        y: y0 as i32,
         width: (x1 - x0) as u32,
         height: (y1 - y0) as u32,
     }
