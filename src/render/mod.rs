@@ -22,6 +22,38 @@
 //! lavapipe (Vulkan) before llvmpipe (GL). On a machine without a GPU install lavapipe with
 //! `launch-free-scripts/env-render.sh`; the Vulkan loader finds it in `/usr/share/vulkan/icd.d`
 //! even when `VK_ICD_FILENAMES` is unset. `WGPU_BACKEND=vulkan|gl` restricts the backends.
+//!
+//! # Examples
+//! ```no_run
+//! use metapose::{camera::Intrinsics, geometry::Pose, mesh::Mesh};
+//! use metapose::render::{Instance, Light, Renderer, View};
+//! use nalgebra::{Matrix3, Vector3};
+//!
+//! let mut renderer = Renderer::new(640, 480)?;
+//! let cube = renderer.add_mesh(&Mesh::cuboid_mm([50.0, 50.0, 50.0]))?;
+//! let instances = [Instance {
+//!     mesh: cube,
+//!     pose: Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 500.0)),
+//!     id: 1,
+//! }];
+//! let view = View {
+//!     intrinsics: Intrinsics { fx: 572.4, fy: 573.6, cx: 325.3, cy: 242.0, skew: 0.0 },
+//!     width: 640,
+//!     height: 480,
+//!     instances: &instances,
+//!     light: Light::default(),
+//!     near_mm: 10.0,
+//!     far_mm: 5000.0,
+//!     background_rgb: [0, 0, 0],
+//!     silhouette_margin_px: 0,
+//! };
+//! // Colour + depth + ids (occluded) and each instance alone, in one submission.
+//! let (frame, silhouettes) = renderer.render_with_silhouettes(&view)?;
+//! let visible = frame.ids.iter().filter(|&&id| id == 1).count();
+//! let visib_fract = visible as f64 / silhouettes[0].pixel_count_in_image(640, 480) as f64;
+//! # let _ = visib_fract;
+//! # Ok::<(), metapose::render::RenderError>(())
+//! ```
 
 pub mod projection;
 
