@@ -9,7 +9,7 @@
 //! (0, 0)); model points and translations in millimetres; poses map model → camera
 //! (`x_cam = R · x_model + t`); matrices serialised row-major.
 #![deny(missing_docs)]
-// `!(x > 0.0)` is how this crate rejects NaN together with the out-of-range values: intended.
+// `!(x > 0.0)` is this crate's NaN-rejecting idiom (true for NaN, unlike `x <= 0.0`).
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod camera;
@@ -18,6 +18,9 @@ pub mod eval;
 pub mod features;
 pub mod geometry;
 pub mod keypoints;
+pub mod mesh;
 #[cfg(feature = "onnx")]
 pub mod pipeline;
 pub mod pnp;
+#[cfg(feature = "render")]
+pub mod render;
