@@ -2,3 +2,5 @@
 //! reverse k-fold protocol, baselines and reports.
 
 pub mod metrics;
+pub mod protocol;
+pub mod records;
