@@ -4,3 +4,4 @@
 pub mod metrics;
 pub mod protocol;
 pub mod records;
+pub mod report;

@@ -59,6 +59,9 @@ pub struct Record {
     /// tested this detection.
     #[serde(default)]
     pub p_fail: BTreeMap<String, f64>,
+    /// Stage timings of this detection, µs (`keypoints`, `pnp`, `features`, `detector`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub timing_us: BTreeMap<String, f64>,
 }
 
 impl Record {

@@ -1,0 +1,279 @@
+//! The evaluation report: the protocol over records for every method and τ, written as
+//! `report.json` (schema in DESIGN.md), `report.md` (the paper's table layout) and
+//! `records.jsonl` (with folds and test predictions filled in).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
+use super::records::Record;
+use crate::features::{feature_names, max_uncertainty};
+
+/// A failure-detection method of the report.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Method {
+    /// Render-free Meta Pose: d_rel, d_repr, u through the detector.
+    MetaPose,
+    /// Maximum keypoint uncertainty u* = max(1 − s) through the same detector protocol.
+    MaxConfidence,
+}
+
+impl Method {
+    /// The name used in `report.json` and `records.jsonl`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::MetaPose => "metapose",
+            Method::MaxConfidence => "max-confidence",
+        }
+    }
+
+    fn columns(&self, k: usize) -> Vec<String> {
+        match self {
+            Method::MetaPose => feature_names(k),
+            Method::MaxConfidence => vec!["u_max".to_string()],
+        }
+    }
+
+    fn row(&self, r: &Record, model: &[Vector3<f64>]) -> Option<Vec<f64>> {
+        match self {
+            Method::MetaPose => r.features(model),
+            Method::MaxConfidence => Some(vec![max_uncertainty(
+                &r.keypoints.iter().map(|k| k[2]).collect::<Vec<_>>(),
+            )]),
+        }
+    }
+}
+
+/// Protocol settings.
+#[derive(Debug, Clone)]
+pub struct ProtocolSettings {
+    /// Thresholds τ on the rotation error, degrees.
+    pub taus_deg: Vec<f64>,
+    /// Number of folds k.
+    pub folds: usize,
+    /// Seed of the fold assignment.
+    pub seed: u64,
+}
+
+/// `report.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Dataset path or name.
+    pub dataset: String,
+    /// Detections that entered the pipeline.
+    pub detections: usize,
+    /// Detections with a pose and errors.
+    pub scored: usize,
+    /// Unscored detections by reason.
+    pub unscored: BTreeMap<String, usize>,
+    /// The protocol.
+    pub protocol: ProtocolInfo,
+    /// One row per τ, method, label variant and object (`all`, `mean`, names).
+    pub results: Vec<ReportRow>,
+    /// Median stage timings, µs.
+    pub timing_us: BTreeMap<String, f64>,
+}
+
+/// The protocol block of `report.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ProtocolInfo {
+    /// Always `reverse-k-fold`.
+    pub name: String,
+    /// k.
+    pub folds: usize,
+    /// Fold seed.
+    pub seed: u64,
+}
+
+/// A result row with the label variant it was computed on.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReportRow {
+    /// The protocol's metrics.
+    #[serde(flatten)]
+    pub row: ResultRow,
+    /// `geodesic` (plain rotation error) or `symmetry-aware`.
+    pub labels: String,
+}
+
+/// Runs the protocol over the records for every method, τ and label variant; fills each
+/// record's `fold` and `p_fail` (the mean over the k − 1 detectors that tested it, geodesic
+/// labels) and returns the report.
+pub fn evaluate(
+    dataset: &str,
+    records: &mut [Record],
+    model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    settings: &ProtocolSettings,
+    timing_us: BTreeMap<String, f64>,
+) -> Report {
+    let mut unscored: BTreeMap<String, usize> = BTreeMap::new();
+    let scored: Vec<usize> = (0..records.len())
+        .filter(|&i| {
+            let ok = records[i].has_pose() && model_keypoints.contains_key(&records[i].obj_id);
+            if !ok {
+                let reason = if records[i].status == "ok" {
+                    "no_pose".to_string()
+                } else {
+                    records[i].status.clone()
+                };
+                *unscored.entry(reason).or_default() += 1;
+            }
+            ok
+        })
+        .collect();
+    let folds = assign_folds(scored.len(), settings.folds, settings.seed);
+    for (&i, &f) in scored.iter().zip(&folds) {
+        records[i].fold = Some(f);
+    }
+    let mut results = Vec::new();
+    for &tau in &settings.taus_deg {
+        for method in [Method::MetaPose, Method::MaxConfidence] {
+            for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
+                let mut samples: BTreeMap<String, ObjectSamples> = BTreeMap::new();
+                let mut owner: BTreeMap<String, Vec<usize>> = BTreeMap::new();
+                let mut columns: BTreeMap<String, Vec<String>> = BTreeMap::new();
+                for (&i, &f) in scored.iter().zip(&folds) {
+                    let r = &records[i];
+                    let (name, model) = &model_keypoints[&r.obj_id];
+                    let Some(row) = method.row(r, model) else {
+                        continue;
+                    };
+                    let err = if sym { r.rot_err_sym_deg } else { r.rot_err_deg };
+                    let s = samples.entry(name.clone()).or_default();
+                    s.rows.push(row);
+                    s.labels.push(err.unwrap_or(f64::INFINITY) > tau);
+                    s.folds.push(f);
+                    owner.entry(name.clone()).or_default().push(i);
+                    columns
+                        .entry(name.clone())
+                        .or_insert_with(|| method.columns(model.len()));
+                }
+                let names = |o: &str| columns.get(o).cloned().unwrap_or_default();
+                let out = reverse_kfold(&samples, &names, settings.folds, tau, method.name());
+                if !sym {
+                    let key = format!("{}@{}", method.name(), tau);
+                    for (object, preds) in &out.predictions {
+                        let mut sum: BTreeMap<usize, (f64, usize)> = BTreeMap::new();
+                        for fp in preds {
+                            for (&j, &p) in fp.index.iter().zip(&fp.p_fail) {
+                                let e = sum.entry(owner[object][j]).or_default();
+                                e.0 += p;
+                                e.1 += 1;
+                            }
+                        }
+                        for (i, (s, n)) in sum {
+                            records[i].p_fail.insert(key.clone(), s / n as f64);
+                        }
+                    }
+                }
+                results.extend(out.rows.into_iter().map(|row| ReportRow {
+                    row,
+                    labels: variant.to_string(),
+                }));
+            }
+        }
+    }
+    Report {
+        dataset: dataset.to_string(),
+        detections: records.len(),
+        scored: scored.len(),
+        unscored,
+        protocol: ProtocolInfo {
+            name: "reverse-k-fold".into(),
+            folds: settings.folds,
+            seed: settings.seed,
+        },
+        results,
+        timing_us,
+    }
+}
+
+fn pct(mean: f64, std: f64) -> String {
+    if mean.is_nan() {
+        "–".into()
+    } else {
+        format!("{:.1} ± {:.1}", 100.0 * mean, 100.0 * std)
+    }
+}
+
+/// `report.md`: the paper's table layout (Acc / F1 / AUROC / AUPRC, mean ± std in %, per
+/// method and τ), pooled and averaged over objects, then per object, then ECE.
+pub fn markdown(report: &Report) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# Failure detection on {}\n", report.dataset);
+    let _ = writeln!(
+        md,
+        "{} detections, {} scored; unscored: {:?}. Protocol: reverse {}-fold cross-validation (train on one fold, test on the other {}), seed {}. Values in %, mean ± std over folds.\n",
+        report.detections,
+        report.scored,
+        report.unscored,
+        report.protocol.folds,
+        report.protocol.folds.saturating_sub(1),
+        report.protocol.seed
+    );
+    for labels in ["geodesic", "symmetry-aware"] {
+        let _ = writeln!(md, "## Labels: {labels} rotation error\n");
+        let _ = writeln!(md, "| τ | method | objects | failure rate | Acc | F1 | AUROC | AUPRC | ECE |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        for r in report.results.iter().filter(|r| r.labels == labels) {
+            let row = &r.row;
+            if row.object != "all" && row.object != "mean" {
+                continue;
+            }
+            let _ = writeln!(
+                md,
+                "| {}° | {} | {} | {:.1} | {} | {} | {} | {} | {} |",
+                row.tau_deg,
+                row.method,
+                row.object,
+                100.0 * row.failure_rate,
+                pct(row.accuracy.mean, row.accuracy.std),
+                pct(row.f1.mean, row.f1.std),
+                pct(row.auroc.mean, row.auroc.std),
+                pct(row.auprc.mean, row.auprc.std),
+                pct(row.ece.mean, row.ece.std),
+            );
+        }
+        let _ = writeln!(md, "\n### Per object (AUROC / AUPRC)\n");
+        let _ = writeln!(md, "| τ | method | object | failure rate | AUROC | AUPRC |");
+        let _ = writeln!(md, "|---|---|---|---|---|---|");
+        for r in report.results.iter().filter(|r| r.labels == labels) {
+            let row = &r.row;
+            if row.object == "all" || row.object == "mean" {
+                continue;
+            }
+            let _ = writeln!(
+                md,
+                "| {}° | {} | {} | {:.1} | {} | {} |",
+                row.tau_deg,
+                row.method,
+                row.object,
+                100.0 * row.failure_rate,
+                pct(row.auroc.mean, row.auroc.std),
+                pct(row.auprc.mean, row.auprc.std),
+            );
+        }
+        let _ = writeln!(md);
+    }
+    if !report.timing_us.is_empty() {
+        let _ = writeln!(md, "## Timing (median µs per detection)\n");
+        for (k, v) in &report.timing_us {
+            let _ = writeln!(md, "- {k}: {v:.1}");
+        }
+    }
+    md
+}
+
+/// Writes `report.json` and `report.md` into `dir`.
+///
+/// # Errors
+/// I/O errors, with the path.
+pub fn write_report(dir: &Path, report: &Report) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let json = serde_json::to_string_pretty(report).map_err(std::io::Error::other)?;
+    std::fs::write(dir.join("report.json"), json)?;
+    std::fs::write(dir.join("report.md"), markdown(report))
+}
