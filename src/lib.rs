@@ -10,5 +10,6 @@
 //! (`x_cam = R · x_model + t`); matrices serialised row-major.
 #![deny(missing_docs)]
 
+pub mod bop;
 pub mod camera;
 pub mod geometry;
