@@ -65,7 +65,8 @@ fn reads_the_lmo_layout_fixture() {
     // Row-major: the second value is R[0][1].
     assert_eq!(i0.pose.rotation[(0, 1)], 0.99404401);
     let info = i0.info.as_ref().unwrap();
-    assert_eq!(info.bbox_visib, [4, 4, 8, 6]);
+    // bop_toolkit's calc_2d_bbox: [x_min, y_min, x_max − x_min, y_max − y_min].
+    assert_eq!(info.bbox_visib, [4, 4, 7, 5]);
     assert_eq!(info.visib_fract, 0.75);
     let count = |m: &image::GrayImage| m.pixels().filter(|p| p.0[0] > 0).count() as u64;
     assert_eq!(count(i0.mask.as_ref().unwrap()), info.px_count_all);

@@ -102,10 +102,12 @@ impl CameraParams {
 /// One instance of `scene_gt_info.json` (as `scripts/calc_gt_info.py` computes it).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GtInfo {
-    /// Box of the whole silhouette, truncated part included, clipped to the image:
-    /// `[x, y, w, h]` px (top-left pixel, size); `[-1, -1, -1, -1]` when nothing is visible.
+    /// Box of the whole silhouette, truncated part included (so it may extend past the image
+    /// edge), as bop_toolkit's `calc_2d_bbox` computes it: `[x_min, y_min, x_max − x_min,
+    /// y_max − y_min]` px over the pixel coordinates (note: width and height are one less than
+    /// the pixel span); `[-1, -1, -1, -1]` when nothing is visible.
     pub bbox_obj: [i64; 4],
-    /// Box of the visible part, `[x, y, w, h]` px; `[-1, -1, -1, -1]` when nothing is visible.
+    /// Box of the visible part, same convention as `bbox_obj`.
     pub bbox_visib: [i64; 4],
     /// Pixels of the whole silhouette, including the part outside the image (truncation).
     pub px_count_all: u64,
