@@ -9,7 +9,17 @@
 //! (0, 0)); model points and translations in millimetres; poses map model → camera
 //! (`x_cam = R · x_model + t`); matrices serialised row-major.
 #![deny(missing_docs)]
+// `!(x > 0.0)` is this crate's NaN-rejecting idiom (true for NaN, unlike `x <= 0.0`).
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Test ranges such as `0.0..3.14` deliberately stop short of π.
+#![cfg_attr(test, allow(clippy::approx_constant))]
 
 pub mod bop;
 pub mod camera;
 pub mod geometry;
+pub mod mesh;
+pub mod pnp;
+#[cfg(feature = "render")]
+pub mod render;
+#[cfg(feature = "render")]
+pub mod synth;

@@ -5,6 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod cmd;
+
 #[derive(Parser)]
 #[command(
     name = "metapose",
@@ -17,7 +19,12 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Robust PnP over JSON lines (stdin → stdout).
+    Pnp(cmd::pnp::Args),
+    /// Render a BOP-format testbed of occluded tabletop scenes.
+    Synth(cmd::synth::Args),
+}
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
@@ -28,5 +35,15 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {}
+    let result = match cli.command {
+        Command::Pnp(args) => cmd::pnp::run(args),
+        Command::Synth(args) => cmd::synth::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("metapose: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -72,7 +72,9 @@ impl Histogram {
     /// A markdown table of this histogram beside LM-O's and the target.
     pub fn markdown(&self, target: &[f64; 5]) -> String {
         let f = self.fractions();
-        let mut s = String::from("| occlusion | LM-O | target | this split | instances |\n|---|---|---|---|---|\n");
+        let mut s = String::from(
+            "| occlusion | LM-O | target | this split | instances |\n|---|---|---|---|---|\n",
+        );
         for b in 0..5 {
             s.push_str(&format!(
                 "| {} | {:.0} % | {:.1} % | {:.1} % | {} |\n",

@@ -27,6 +27,7 @@
 //! scenes were generated before it. JSON is written with sorted keys and Python-repr floats.
 //! PNGs are encoded on writer threads while the next image renders.
 
+pub mod contact;
 pub mod histogram;
 pub mod post;
 pub mod procedural;
@@ -361,8 +362,6 @@ struct SceneSetup {
     light: SceneLight,
     gain: [f32; 3],
     items: Vec<Item>,
-    /// (target model index, render id) in GT order.
-    targets: Vec<(usize, u16)>,
     centre: Vector3<f64>,
     radius: f64,
 }
@@ -390,7 +389,6 @@ fn setup_scene(cfg: &SynthConfig, assets: &Assets, rng: &mut Pcg64) -> SceneSetu
     }];
     let mut packer = Packer::new();
     let gap_hi = 45.0 / (1.0 + shift);
-    let mut targets = Vec::new();
     let mut placed = Vec::new();
     // Place targets in random order so the cluster centre is not always the same object.
     let mut place_order = order.clone();
@@ -418,7 +416,6 @@ fn setup_scene(cfg: &SynthConfig, assets: &Assets, rng: &mut Pcg64) -> SceneSetu
             world_from_model: poses[&t],
             id,
         });
-        targets.push((t, id));
     }
     let n_clutter = rng.random_range(2..=6) + (2.0 * shift).round() as usize;
     for _ in 0..n_clutter {
@@ -465,7 +462,6 @@ fn setup_scene(cfg: &SynthConfig, assets: &Assets, rng: &mut Pcg64) -> SceneSetu
         light,
         gain,
         items,
-        targets,
         centre: Vector3::new(centre2.x, centre2.y, 0.0),
         radius,
     }
@@ -486,12 +482,7 @@ fn sample_camera(rng: &mut Pcg64, s: &SceneSetup) -> Pose {
     look_at(target, distance, elevation, azimuth, roll)
 }
 
-fn instances(
-    s: &SceneSetup,
-    assets: &Assets,
-    cam_from_world: &Pose,
-    probe: bool,
-) -> Vec<Instance> {
+fn instances(s: &SceneSetup, assets: &Assets, cam_from_world: &Pose, probe: bool) -> Vec<Instance> {
     s.items
         .iter()
         .map(|it| {
@@ -681,7 +672,11 @@ fn render_image(
                     let mut behind = false;
                     for c in &a.corners {
                         let p = instance.pose.transform(c);
-                        match s.intrinsics.project(&p).filter(|_| p.z > f64::from(NEAR_MM)) {
+                        match s
+                            .intrinsics
+                            .project(&p)
+                            .filter(|_| p.z > f64::from(NEAR_MM))
+                        {
                             Some(px) => {
                                 lo = (lo.0.min(px.x), lo.1.min(px.y));
                                 hi = (hi.0.max(px.x), hi.1.max(px.y));
@@ -719,9 +714,7 @@ fn render_image(
                     for v in r.y..r.y + r.height {
                         for u in r.x..r.x + r.width {
                             if ts.depth_at(u, v) > 0.0 {
-                                work[owner]
-                                    .extent
-                                    .add(i64::from(u) + u0, i64::from(v) + v0);
+                                work[owner].extent.add(i64::from(u) + u0, i64::from(v) + v0);
                             }
                         }
                     }
@@ -888,7 +881,7 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
                 }
             });
         }
-        let run = || -> Result<(), SynthError> {
+        let mut run = || -> Result<(), SynthError> {
             for scene_id in cfg.first_scene_id..cfg.first_scene_id + cfg.scenes {
                 let mut rng = scene_rng(cfg.seed, scene_id);
                 let s = setup_scene(cfg, &assets, &mut rng);
@@ -1025,8 +1018,8 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
         images_per_second: images as f64 / seconds,
     };
     let hist_path = split_dir.join("occlusion_histogram.json");
-    let mut text = serde_json::to_string_pretty(&HistogramFile::from(&report))
-        .unwrap_or_else(|_| "{}".into());
+    let mut text =
+        serde_json::to_string_pretty(&HistogramFile::from(&report)).unwrap_or_else(|_| "{}".into());
     text.push('\n');
     std::fs::write(&hist_path, text).map_err(io_err(&hist_path))?;
     Ok(report)

@@ -42,7 +42,10 @@ pub fn stable_rotation(rng: &mut Pcg64, upright: f64) -> Matrix3<f64> {
 /// The footprint of a rotated model: the centre of its xy extent, the radius of a circle
 /// around it that holds every vertex, and the lowest z (all model frame rotated, mm).
 pub fn footprint(vertices: &[Vector3<f64>], r: &Matrix3<f64>) -> (Vector2<f64>, f64, f64) {
-    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    let (mut lo, mut hi) = (
+        Vector3::repeat(f64::INFINITY),
+        Vector3::repeat(f64::NEG_INFINITY),
+    );
     let rotated: Vec<Vector3<f64>> = vertices.iter().map(|v| r * v).collect();
     for p in &rotated {
         lo = lo.inf(p);

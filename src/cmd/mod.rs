@@ -1,0 +1,4 @@
+//! One module per subcommand; each exposes `Args` (clap) and `run(args) -> anyhow::Result<()>`.
+
+pub mod pnp;
+pub mod synth;
