@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     first_scene: u32,
     /// Cameras probed per image to steer the occlusion histogram (1 = none).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 3)]
     view_candidates: u32,
     /// Fraction of images with motion blur.
     #[arg(long, default_value_t = 0.15)]

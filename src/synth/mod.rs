@@ -114,7 +114,7 @@ impl SynthConfig {
             seed: 0,
             occlusion_shift: 0.0,
             first_scene_id: 0,
-            view_candidates: 4,
+            view_candidates: 3,
             motion_blur_fraction: 0.15,
             writer_threads: 2,
             objects_per_scene: None,
@@ -169,7 +169,7 @@ pub enum SynthError {
         path: PathBuf,
         /// Why.
         #[source]
-        source: MeshError,
+        source: Box<MeshError>,
     },
     /// A file could not be copied or a folder made.
     #[error("{}: {source}", .path.display())]
@@ -224,6 +224,8 @@ struct TargetModel {
 }
 
 struct Assets {
+    /// A one-triangle mesh for culled items (main, probe).
+    placeholder: (MeshHandle, MeshHandle),
     targets: Vec<TargetModel>,
     tables: Vec<Asset>,
     clutter: Vec<Asset>,
@@ -234,9 +236,16 @@ fn upload(main: &mut Renderer, probe: &mut Renderer, mesh: &Mesh) -> Result<Asse
     let step = (all.len() / 600).max(1);
     let vertices = all.iter().step_by(step).copied().collect();
     let bb = mesh.bounding_box_mm();
+    let coarse = if mesh.triangles.len() > 600 {
+        let size = bb.size_mm();
+        let cell = (size.x.max(size.y).max(size.z) / 12.0) as f32;
+        procedural::decimate(mesh, cell.max(1.0))
+    } else {
+        mesh.clone()
+    };
     Ok(Asset {
         main: main.add_mesh(mesh)?,
-        probe: probe.add_mesh(mesh)?,
+        probe: probe.add_mesh(&coarse)?,
         vertices,
         corners: bb.corners_mm(),
     })
@@ -259,7 +268,7 @@ fn build_assets(
         let path = cfg.models_dir.join(format!("obj_{obj_id:06}.ply"));
         let mesh = Mesh::load_ply(&path).map_err(|source| SynthError::Mesh {
             path: path.clone(),
-            source,
+            source: Box::new(source),
         })?;
         targets.push(TargetModel {
             obj_id,
@@ -332,8 +341,18 @@ fn build_assets(
         }
         clutter.push(upload(main, probe, &m)?);
     }
+    let tiny = Mesh::from_triangles(
+        vec![[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]],
+        vec![[0, 1, 2]],
+    )
+    .map_err(|source| SynthError::Mesh {
+        path: PathBuf::from("(placeholder)"),
+        source: Box::new(source),
+    })?;
+    let placeholder = (main.add_mesh(&tiny)?, probe.add_mesh(&tiny)?);
     Ok((
         Assets {
+            placeholder,
             targets,
             tables,
             clutter,
@@ -358,7 +377,7 @@ struct Item {
 
 struct SceneSetup {
     intrinsics: Intrinsics,
-    background: RgbImage,
+    background: Arc<RgbImage>,
     light: SceneLight,
     gain: [f32; 3],
     items: Vec<Item>,
@@ -458,7 +477,7 @@ fn setup_scene(cfg: &SynthConfig, assets: &Assets, rng: &mut Pcg64) -> SceneSetu
     ];
     SceneSetup {
         intrinsics,
-        background: procedural::background(WIDTH, HEIGHT, rng),
+        background: Arc::new(procedural::background(WIDTH, HEIGHT, rng)),
         light,
         gain,
         items,
@@ -482,7 +501,17 @@ fn sample_camera(rng: &mut Pcg64, s: &SceneSetup) -> Pose {
     look_at(target, distance, elevation, azimuth, roll)
 }
 
-fn instances(s: &SceneSetup, assets: &Assets, cam_from_world: &Pose, probe: bool) -> Vec<Instance> {
+/// The render list of a camera, in `s.items` order. With `cull`, items whose projected bounding
+/// box lies entirely outside the image are swapped for an empty placeholder behind the camera
+/// (indices stay aligned with `s.items`; lavapipe's cost is per triangle, so this matters at
+/// close range).
+fn instances(
+    s: &SceneSetup,
+    assets: &Assets,
+    cam_from_world: &Pose,
+    probe: bool,
+    cull: Option<(&Intrinsics, u32, u32)>,
+) -> Vec<Instance> {
     s.items
         .iter()
         .map(|it| {
@@ -491,13 +520,44 @@ fn instances(s: &SceneSetup, assets: &Assets, cam_from_world: &Pose, probe: bool
                 Kind::Target(i) => &assets.targets[i].asset,
                 Kind::Clutter(i) => &assets.clutter[i],
             };
+            let pose = compose(cam_from_world, &it.world_from_model);
+            if let Some((k, w, h)) = cull {
+                if outside_image(&a.corners, &pose, k, w, h) {
+                    return Instance {
+                        mesh: assets.placeholder.0,
+                        pose: Pose::new(
+                            nalgebra::Matrix3::identity(),
+                            Vector3::new(0.0, 0.0, -1e3),
+                        ),
+                        id: it.id,
+                    };
+                }
+            }
             Instance {
                 mesh: if probe { a.probe } else { a.main },
-                pose: compose(cam_from_world, &it.world_from_model),
+                pose,
                 id: it.id,
             }
         })
         .collect()
+}
+
+/// True when every corner is in front of the camera and their projections lie beyond one
+/// image border (with a pixel of slack): nothing of the box can be seen.
+fn outside_image(corners: &[Vector3<f64>; 8], pose: &Pose, k: &Intrinsics, w: u32, h: u32) -> bool {
+    let (mut lo, mut hi) = ((f64::MAX, f64::MAX), (f64::MIN, f64::MIN));
+    for c in corners {
+        let p = pose.transform(c);
+        if p.z <= f64::from(NEAR_MM) {
+            return false;
+        }
+        let Some(px) = k.project(&p) else {
+            return false;
+        };
+        lo = (lo.0.min(px.x), lo.1.min(px.y));
+        hi = (hi.0.max(px.x), hi.1.max(px.y));
+    }
+    hi.0 < -1.0 || hi.1 < -1.0 || lo.0 > f64::from(w) + 1.0 || lo.1 > f64::from(h) + 1.0
 }
 
 fn probe_intrinsics(k: &Intrinsics) -> Intrinsics {
@@ -519,7 +579,7 @@ fn probe_view(
     cam: &Pose,
     light: crate::render::Light,
 ) -> Result<Histogram, SynthError> {
-    let inst = instances(s, assets, cam, true);
+    let inst = instances(s, assets, cam, true, None);
     let view = View {
         intrinsics: probe_intrinsics(&s.intrinsics),
         width: PROBE_W,
@@ -607,8 +667,8 @@ fn render_image(
     assets: &Assets,
     cam: &Pose,
     light: crate::render::Light,
-) -> Result<(RgbImage, Vec<f32>, Vec<InstanceGt>), SynthError> {
-    let inst = instances(s, assets, cam, false);
+) -> Result<(RgbImage, Vec<f32>, Vec<u16>, Vec<InstanceGt>), SynthError> {
+    let inst = instances(s, assets, cam, false, Some((&s.intrinsics, WIDTH, HEIGHT)));
     let view = View {
         intrinsics: s.intrinsics,
         width: WIDTH,
@@ -775,19 +835,43 @@ fn render_image(
             truncated: all > in_image,
         });
     }
-    Ok((out.color, out.depth_mm, gts))
+    Ok((out.color, out.depth_mm, depth_u16, gts))
+}
+
+/// The camera effects of one image, drawn on the render thread and applied on a writer thread.
+struct PostParams {
+    background: Arc<RgbImage>,
+    blur: Option<(f32, f32)>,
+    gain: [f32; 3],
+    sigma: f32,
+    noise_seed: u64,
 }
 
 struct WriteJob {
     rgb_path: PathBuf,
+    /// The rendered colour, before [`PostParams`].
     rgb: RgbImage,
+    depth_mm: Vec<f32>,
+    post: PostParams,
     depth_path: PathBuf,
     depth: Vec<u16>,
     masks: Vec<(PathBuf, GrayImage)>,
 }
 
-fn write_job(job: &WriteJob) -> Result<(), BopError> {
-    bop::write_rgb_png(&job.rgb_path, &job.rgb)?;
+fn write_job(job: WriteJob) -> Result<(), BopError> {
+    let mut color = job.rgb;
+    let p = &job.post;
+    post::composite_background(&mut color, &job.depth_mm, &p.background);
+    if let Some((dx, dy)) = p.blur {
+        color = post::motion_blur(&color, dx, dy);
+    }
+    post::gain_and_noise(
+        &mut color,
+        p.gain,
+        p.sigma,
+        &mut Pcg64::seed_from_u64(p.noise_seed),
+    );
+    bop::write_rgb_png(&job.rgb_path, &color)?;
     bop::write_u16_png(&job.depth_path, WIDTH, HEIGHT, &job.depth)?;
     for (p, m) in &job.masks {
         bop::write_gray_png(p, m)?;
@@ -860,6 +944,8 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
     let mut truncated = 0u64;
     let mut images = 0u64;
     let mut test_targets = Vec::new();
+    // Seconds spent probing, rendering + GT, post-processing, packing, waiting for writers.
+    let mut timing = [0.0f64; 5];
 
     let (tx, rx) = mpsc::sync_channel::<WriteJob>(4);
     let rx = Arc::new(Mutex::new(rx));
@@ -874,7 +960,7 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
                     Err(_) => return,
                 };
                 let Ok(job) = job else { return };
-                if let Err(e) = write_job(&job) {
+                if let Err(e) = write_job(job) {
                     if let Ok(mut f) = failure.lock() {
                         f.get_or_insert(e);
                     }
@@ -894,6 +980,7 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
                 let mut scene_info = BTreeMap::new();
                 let mut scene_cam = BTreeMap::new();
                 for im_id in 0..cfg.images_per_scene {
+                    let t0 = Instant::now();
                     // Candidate cameras; the probe picks the one that suits the histogram.
                     let mut best: Option<(f64, Pose)> = None;
                     for _ in 0..cfg.view_candidates.max(1) {
@@ -914,23 +1001,31 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
                         }
                     }
                     let Some((_, cam)) = best else { continue };
+                    let t1 = Instant::now();
                     let mut light = s.light.in_camera(&cam);
                     let flicker = rng.random_range(0.9..1.1f32);
                     light.ambient *= flicker;
                     light.diffuse *= flicker;
-                    let (mut color, depth_mm, gts) =
+                    let (color, depth_mm, depth_u16, gts) =
                         render_image(&mut main, &s, &assets, &cam, light)?;
+                    let t2 = Instant::now();
 
-                    post::composite_background(&mut color, &depth_mm, &s.background);
-                    if rng.random_bool(cfg.motion_blur_fraction.clamp(0.0, 1.0)) {
+                    let blur = if rng.random_bool(cfg.motion_blur_fraction.clamp(0.0, 1.0)) {
                         let len = rng.random_range(2.0..10.0f32);
                         let a = rng.random_range(0.0..std::f32::consts::TAU);
-                        color = post::motion_blur(&color, len * a.cos(), len * a.sin());
-                    }
+                        Some((len * a.cos(), len * a.sin()))
+                    } else {
+                        None
+                    };
                     let sigma = rng.random_range(1.0..5.0f32) * (1.0 + (1.0 - s.light.ambient));
-                    let mut noise_rng = Pcg64::seed_from_u64(rng.next_u64());
-                    post::gain_and_noise(&mut color, s.gain, sigma, &mut noise_rng);
-
+                    let post = PostParams {
+                        background: Arc::clone(&s.background),
+                        blur,
+                        gain: s.gain,
+                        sigma,
+                        noise_seed: rng.next_u64(),
+                    };
+                    let t3 = Instant::now();
                     let stem = scene_dir_name(im_id);
                     let mut masks = Vec::with_capacity(2 * gts.len());
                     let mut gt_list = Vec::with_capacity(gts.len());
@@ -964,12 +1059,23 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
                     let job = WriteJob {
                         rgb_path: dir.join("rgb").join(format!("{stem}.png")),
                         rgb: color,
+                        depth_mm,
+                        post,
                         depth_path: dir.join("depth").join(format!("{stem}.png")),
-                        depth: bop::depth_mm_to_u16(&depth_mm, DEPTH_SCALE),
+                        depth: depth_u16,
                         masks,
                     };
+                    let t4 = Instant::now();
                     if tx.send(job).is_err() {
                         break;
+                    }
+                    let t5 = Instant::now();
+                    for (acc, (a, b)) in
+                        timing
+                            .iter_mut()
+                            .zip([(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5)])
+                    {
+                        *acc += (b - a).as_secs_f64();
                     }
                     images += 1;
                     if let Some(e) = failure.lock().ok().and_then(|mut f| f.take()) {
@@ -1002,6 +1108,14 @@ pub fn generate(cfg: &SynthConfig) -> Result<SynthReport, SynthError> {
         json::write_bop_list(&cfg.out_dir.join("test_targets_bop19.json"), &test_targets)?;
     }
     let seconds = start.elapsed().as_secs_f64();
+    tracing::info!(
+        probe_s = timing[0],
+        render_gt_s = timing[1],
+        post_s = timing[2],
+        pack_s = timing[3],
+        writer_wait_s = timing[4],
+        "synth timing"
+    );
     let report = SynthReport {
         split: cfg.split.clone(),
         seed: cfg.seed,

@@ -319,6 +319,67 @@ pub fn tile_uvs(mesh: &mut Mesh, repeats: f32) {
     }
 }
 
+/// A coarse copy of a mesh by vertex clustering on a grid of `cell_mm` (Rossignac–Borrel):
+/// vertices in one cell merge to their mean, triangles that collapse are dropped. Used only
+/// for the quarter-resolution occlusion probe, where a few hundred triangles per object give
+/// the same pixel counts to within a few percent at a fraction of the rasterisation cost.
+pub fn decimate(mesh: &Mesh, cell_mm: f32) -> Mesh {
+    use std::collections::HashMap;
+    let mut cells: HashMap<(i32, i32, i32), u32> = HashMap::new();
+    let mut sums: Vec<([f64; 3], [f64; 3], u32)> = Vec::new();
+    let mut remap = Vec::with_capacity(mesh.positions_mm.len());
+    for (i, p) in mesh.positions_mm.iter().enumerate() {
+        let key = (
+            (p[0] / cell_mm).floor() as i32,
+            (p[1] / cell_mm).floor() as i32,
+            (p[2] / cell_mm).floor() as i32,
+        );
+        let next = sums.len() as u32;
+        let idx = *cells.entry(key).or_insert(next);
+        if idx == next {
+            sums.push(([0.0; 3], [0.0; 3], 0));
+        }
+        let c = mesh.colors.get(i).copied().unwrap_or([255; 3]);
+        let s = &mut sums[idx as usize];
+        for k in 0..3 {
+            s.0[k] += f64::from(p[k]);
+            s.1[k] += f64::from(c[k]);
+        }
+        s.2 += 1;
+        remap.push(idx);
+    }
+    let positions_mm: Vec<[f32; 3]> = sums
+        .iter()
+        .map(|(p, _, n)| p.map(|v| (v / f64::from(*n)) as f32))
+        .collect();
+    let colors: Vec<[u8; 3]> = sums
+        .iter()
+        .map(|(_, c, n)| c.map(|v| (v / f64::from(*n)).round() as u8))
+        .collect();
+    let mut seen = std::collections::HashSet::new();
+    let mut triangles = Vec::new();
+    for t in &mesh.triangles {
+        let m = t.map(|i| remap[i as usize]);
+        if m[0] == m[1] || m[1] == m[2] || m[0] == m[2] {
+            continue;
+        }
+        let mut key = m;
+        key.sort_unstable();
+        if seen.insert(key) {
+            triangles.push(m);
+        }
+    }
+    let normals = compute_normals(&positions_mm, &triangles);
+    Mesh {
+        positions_mm,
+        normals,
+        colors,
+        uvs: None,
+        texture: None,
+        triangles,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
