@@ -31,7 +31,7 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     first_scene: u32,
     /// Cameras probed per image to steer the occlusion histogram (1 = none).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 6)]
     view_candidates: u32,
     /// Fraction of images with motion blur.
     #[arg(long, default_value_t = 0.15)]
@@ -42,6 +42,9 @@ pub struct Args {
     /// After the run, write a contact sheet of the split (12 images, masks overlaid) here.
     #[arg(long)]
     contact_sheet: Option<PathBuf>,
+    /// Only write the contact sheet of an existing dataset at --out (no rendering).
+    #[arg(long)]
+    sheet_only: bool,
 }
 
 /// Runs `metapose synth`.
@@ -62,6 +65,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.view_candidates = args.view_candidates;
     cfg.motion_blur_fraction = args.motion_blur;
     cfg.writer_threads = args.writer_threads;
+    if args.sheet_only {
+        let sheet = args
+            .contact_sheet
+            .ok_or_else(|| anyhow::anyhow!("--sheet-only needs --contact-sheet PNG"))?;
+        synth::contact::contact_sheet(&cfg.out_dir, &cfg.split, &sheet, 12)?;
+        println!("contact sheet: {}", sheet.display());
+        return Ok(());
+    }
     let report = synth::generate(&cfg)?;
     let h = report.histogram;
     println!(

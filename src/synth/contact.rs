@@ -20,8 +20,8 @@ const PALETTE: [[u8; 3]; 8] = [
     [240, 50, 230],
 ];
 
-/// Writes a `cols × rows` sheet of `count` images spread evenly over the split, each halved to
-/// 320 × 240 (2 × 2 box filter). Odd tiles show masks: `mask_visib` tinted, `mask` outlined.
+/// Writes a `cols × rows` sheet of `count` images spread evenly over the split, each shrunk to
+/// 224 × 168 (area average). Odd tiles show masks: `mask_visib` tinted, `mask` outlined.
 ///
 /// # Errors
 /// Reader errors ([`BopError`]) or an unwritable output.
@@ -42,7 +42,7 @@ pub fn contact_sheet(root: &Path, split: &str, out: &Path, count: usize) -> Resu
         }
     }
     let count = picks.len().max(1);
-    let (tw, th) = (320u32, 240u32);
+    let (tw, th) = (224u32, 168u32);
     let cols = 4u32;
     let rows = (count as u32).div_ceil(cols);
     let mut sheet = RgbImage::from_pixel(
@@ -90,16 +90,23 @@ pub fn contact_sheet(root: &Path, split: &str, out: &Path, count: usize) -> Resu
         }
         let (gx, gy) = (k as u32 % cols, k as u32 / cols);
         let (ox, oy) = (4 + gx * (tw + 4), 4 + gy * (th + 4));
-        for y in 0..th.min(img.height() / 2) {
-            for x in 0..tw.min(img.width() / 2) {
-                let mut acc = [0u16; 3];
-                for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                    let p = img.get_pixel(2 * x + dx, 2 * y + dy);
-                    for ch in 0..3 {
-                        acc[ch] += u16::from(p[ch]);
+        // Area average: output pixel (x, y) is the mean of the source block it covers.
+        let (sw, sh) = (img.width(), img.height());
+        for y in 0..th {
+            let (y0, y1) = (y * sh / th, ((y + 1) * sh / th).max(y * sh / th + 1));
+            for x in 0..tw {
+                let (x0, x1) = (x * sw / tw, ((x + 1) * sw / tw).max(x * sw / tw + 1));
+                let mut acc = [0u32; 3];
+                for sy in y0..y1.min(sh) {
+                    for sx in x0..x1.min(sw) {
+                        let p = img.get_pixel(sx, sy);
+                        for ch in 0..3 {
+                            acc[ch] += u32::from(p[ch]);
+                        }
                     }
                 }
-                sheet.put_pixel(ox + x, oy + y, Rgb(acc.map(|a| ((a + 2) / 4) as u8)));
+                let n = ((y1 - y0) * (x1 - x0)).max(1);
+                sheet.put_pixel(ox + x, oy + y, Rgb(acc.map(|a| ((a + n / 2) / n) as u8)));
             }
         }
     }

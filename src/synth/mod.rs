@@ -114,7 +114,7 @@ impl SynthConfig {
             seed: 0,
             occlusion_shift: 0.0,
             first_scene_id: 0,
-            view_candidates: 3,
+            view_candidates: 6,
             motion_blur_fraction: 0.15,
             writer_threads: 2,
             objects_per_scene: None,
