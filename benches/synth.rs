@@ -20,7 +20,10 @@ fn main() {
     let scenes = env("SYNTH_BENCH_SCENES", 4);
     let images = env("SYNTH_BENCH_IMAGES", 10);
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
-    for (label, candidates) in [("with view probing (default, 6 candidates)", 6), ("without probing", 1)] {
+    for (label, candidates) in [
+        ("with view probing (default, 6 candidates)", 6),
+        ("without probing", 1),
+    ] {
         let tmp = tempfile::tempdir().expect("temp dir");
         let mut cfg = SynthConfig::new(tmp.path());
         cfg.models_dir = models.clone();
