@@ -12,6 +12,7 @@
 // `!(x > 0.0)` is this crate's NaN-rejecting idiom (true for NaN, unlike `x <= 0.0`).
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod bop;
 pub mod camera;
 pub mod detector;
 pub mod eval;
@@ -24,3 +25,5 @@ pub mod pipeline;
 pub mod pnp;
 #[cfg(feature = "render")]
 pub mod render;
+#[cfg(feature = "render")]
+pub mod synth;

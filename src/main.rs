@@ -24,6 +24,8 @@ enum Command {
     Pnp(cmd::pnp::Args),
     /// AUROC and AUPRC of `label,score` CSV on stdin (as scikit-learn computes them).
     Metrics(cmd::metrics::Args),
+    /// Render a BOP-format testbed of occluded tabletop scenes.
+    Synth(cmd::synth::Args),
 }
 
 fn main() -> ExitCode {
@@ -38,6 +40,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Pnp(args) => cmd::pnp::run(args),
         Command::Metrics(args) => cmd::metrics::run(args),
+        Command::Synth(args) => cmd::synth::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
