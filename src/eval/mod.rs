@@ -1,7 +1,9 @@
-//! Evaluation of failure detectors: metrics (scikit-learn-exact), and later the paper's
-//! reverse k-fold protocol, baselines and reports.
+//! Evaluation of failure detectors: metrics (scikit-learn-exact), the paper's reverse k-fold
+//! protocol, the report, the analyses behind its plots and tables, and the plots.
 
+pub mod analysis;
 pub mod metrics;
+pub mod plots;
 pub mod protocol;
 pub mod records;
 pub mod report;

@@ -31,14 +31,17 @@ impl Method {
         }
     }
 
-    fn columns(&self, k: usize) -> Vec<String> {
+    /// The feature column names of this method for an object with `k` keypoints.
+    pub fn columns(&self, k: usize) -> Vec<String> {
         match self {
             Method::MetaPose => feature_names(k),
             Method::MaxConfidence => vec!["u_max".to_string()],
         }
     }
 
-    fn row(&self, r: &Record, model: &[Vector3<f64>]) -> Option<Vec<f64>> {
+    /// This method's feature row of a record, given the object's model keypoints (mm); `None`
+    /// when the record has no pose or its features cannot be computed.
+    pub fn row(&self, r: &Record, model: &[Vector3<f64>]) -> Option<Vec<f64>> {
         match self {
             Method::MetaPose => r.features(model),
             Method::MaxConfidence => Some(vec![max_uncertainty(
