@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything metapose needs on a fresh Debian machine (idempotent) and builds it:
-#   - system packages (apt): the CPU Vulkan driver for the renderer,
+#   - system packages (apt): the CPU Vulkan driver for the renderer, DejaVu Sans for the plots
+#     (fonts-dejavu-core; `metapose eval` loads it at run time, or $METAPOSE_FONT),
 #   - the Python peers for the interop tests into .venv (pinned in tests/interop/requirements.txt),
 #   - the release build of the `metapose` binary.
 # Usage: launch-free-scripts/setup.sh        (run from anywhere; needs root or sudo for apt)
@@ -9,7 +10,7 @@ cd "$(dirname "$0")/.."
 
 SUDO=""
 [ "$(id -u)" -eq 0 ] || SUDO="sudo"
-APT_PACKAGES=(python3-venv mesa-vulkan-drivers libvulkan1)
+APT_PACKAGES=(python3-venv mesa-vulkan-drivers libvulkan1 fonts-dejavu-core)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

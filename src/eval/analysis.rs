@@ -209,7 +209,12 @@ pub fn occlusion_bin(visib_fract: f64) -> Option<usize> {
     if visib_fract.is_nan() {
         return None;
     }
-    Some([0.8, 0.6, 0.4, 0.2].iter().take_while(|&&e| !(visib_fract > e)).count())
+    Some(
+        [0.8, 0.6, 0.4, 0.2]
+            .iter()
+            .take_while(|&&e| !(visib_fract > e))
+            .count(),
+    )
 }
 
 /// One row of the occlusion table.
@@ -260,11 +265,16 @@ pub fn by_visibility(records: &[Record], tau_deg: f64) -> VisibilityTable {
     let n_bins = OCCLUSION_BINS_PCT.len();
     let mut labels: Vec<Vec<bool>> = vec![Vec::new(); n_bins];
     // Per bin, per method: (labels, scores).
-    let mut preds: Vec<BTreeMap<&str, (Vec<bool>, Vec<f64>)>> = vec![BTreeMap::new(); n_bins];
+    type Scored = (Vec<bool>, Vec<f64>);
+    let mut preds: Vec<BTreeMap<&str, Scored>> = vec![BTreeMap::new(); n_bins];
     let mut without_visibility = 0;
     for r in records {
         let Some(err) = labelled(r) else { continue };
-        let Some(b) = r.visib_fract.filter(|v| v.is_finite()).and_then(occlusion_bin) else {
+        let Some(b) = r
+            .visib_fract
+            .filter(|v| v.is_finite())
+            .and_then(occlusion_bin)
+        else {
             without_visibility += 1;
             continue;
         };
@@ -476,7 +486,8 @@ pub fn sample_efficiency(
                         if train.is_empty() {
                             continue;
                         }
-                        let rows: Vec<Vec<f64>> = train.iter().map(|&i| s.rows[i].clone()).collect();
+                        let rows: Vec<Vec<f64>> =
+                            train.iter().map(|&i| s.rows[i].clone()).collect();
                         let labels: Vec<bool> = train.iter().map(|&i| s.labels[i]).collect();
                         let info = TrainingInfo {
                             dataset: String::new(),
@@ -626,14 +637,49 @@ mod tests {
         let mut records = vec![
             // Bin 0 (visib 0.9): 1 failure of 4; metapose ranks perfectly, max-confidence
             // inversely.
-            rec(1, 0.9, 1.0, &[("metapose@5", 0.1), ("max-confidence@5", 0.9)]),
-            rec(1, 0.9, 2.0, &[("metapose@5", 0.2), ("max-confidence@5", 0.8)]),
-            rec(1, 0.95, 3.0, &[("metapose@5", 0.3), ("max-confidence@5", 0.7)]),
-            rec(2, 1.0, 9.0, &[("metapose@5", 0.9), ("max-confidence@5", 0.1)]),
+            rec(
+                1,
+                0.9,
+                1.0,
+                &[("metapose@5", 0.1), ("max-confidence@5", 0.9)],
+            ),
+            rec(
+                1,
+                0.9,
+                2.0,
+                &[("metapose@5", 0.2), ("max-confidence@5", 0.8)],
+            ),
+            rec(
+                1,
+                0.95,
+                3.0,
+                &[("metapose@5", 0.3), ("max-confidence@5", 0.7)],
+            ),
+            rec(
+                2,
+                1.0,
+                9.0,
+                &[("metapose@5", 0.9), ("max-confidence@5", 0.1)],
+            ),
             // Bin 2 (visib 0.5): 2 failures of 3; metapose: one swap → AUROC 1/2.
-            rec(1, 0.5, 1.0, &[("metapose@5", 0.6), ("max-confidence@5", 0.5)]),
-            rec(1, 0.5, 7.0, &[("metapose@5", 0.9), ("max-confidence@5", 0.5)]),
-            rec(1, 0.45, 8.0, &[("metapose@5", 0.4), ("max-confidence@5", 0.5)]),
+            rec(
+                1,
+                0.5,
+                1.0,
+                &[("metapose@5", 0.6), ("max-confidence@5", 0.5)],
+            ),
+            rec(
+                1,
+                0.5,
+                7.0,
+                &[("metapose@5", 0.9), ("max-confidence@5", 0.5)],
+            ),
+            rec(
+                1,
+                0.45,
+                8.0,
+                &[("metapose@5", 0.4), ("max-confidence@5", 0.5)],
+            ),
             // Bin 4 (visib 0.1): only failures → AUROC undefined.
             rec(2, 0.1, 20.0, &[("metapose@5", 0.9)]),
             // Left out: no visibility; not scored (no fold).
@@ -666,7 +712,7 @@ mod tests {
         let t10 = by_visibility(&records, 10.0);
         assert!(t10.methods.is_empty());
         assert_eq!(t10.bins[4].failures, 1);
-        let md = visibility_markdown(&[t.clone()]);
+        let md = visibility_markdown(std::slice::from_ref(&t));
         assert!(md.contains("| 0–20 % | 4 | 25.0 | 100.0 | 0.0 |"), "{md}");
         assert!(md.contains("| 20–40 % | 0 | – | – | – |"), "{md}");
         let json = serde_json::to_value(&t).unwrap();
@@ -766,28 +812,28 @@ mod tests {
 
     #[test]
     fn sample_efficiency_improves_with_data() {
-        let samples = informative_samples(1500, 1);
+        let samples = informative_samples(800, 1);
         let names = |_: &str| (0..9).map(|i| format!("x{i}")).collect::<Vec<_>>();
         let settings = EfficiencySettings {
-            sizes: vec![10, 50, 200],
+            sizes: vec![10, 40, 100],
             include_all: true,
-            repeats: 4,
+            repeats: 3,
             seed: 2,
         };
         let eff = sample_efficiency(&samples, &names, 5, 5.0, "test", &settings);
         assert_eq!(eff.points.len(), 4);
         let req: Vec<Option<usize>> = eff.points.iter().map(|p| p.requested).collect();
-        assert_eq!(req, [Some(10), Some(50), Some(200), None]);
-        // Each fold holds 300 samples per object.
-        assert_eq!(eff.points[1].train_samples, 50.0);
-        assert_eq!(eff.points[3].train_samples, 300.0);
+        assert_eq!(req, [Some(10), Some(40), Some(100), None]);
+        // Each fold holds 160 samples per object.
+        assert_eq!(eff.points[1].train_samples, 40.0);
+        assert_eq!(eff.points[3].train_samples, 160.0);
         assert_eq!(eff.points[3].runs, 5);
         let a: Vec<f64> = eff.points.iter().map(|p| p.auroc.mean).collect();
         // Monotone-ish: every step up by at least −0.01, and a clear gain overall.
         for w in a.windows(2) {
             assert!(w[1] > w[0] - 0.01, "{a:?}");
         }
-        assert!(a[3] - a[0] > 0.03, "{a:?}");
+        assert!(a[3] - a[0] > 0.08, "{a:?}");
         assert!(a[3] > 0.85, "{a:?}");
         // Subsamples vary between repeats, the full folds do not.
         assert!(eff.points[0].auroc.std > eff.points[3].auroc.std, "{eff:?}");

@@ -213,6 +213,8 @@ const PALETTE: [RGBColor; 4] = [
     RGBColor(0x2c, 0xa0, 0x2c),
     RGBColor(0x94, 0x67, 0xbd),
 ];
+/// Height of the footnote strip under single charts, px.
+const FOOTNOTE_PX: u32 = 26;
 const GREY: RGBColor = RGBColor(0x80, 0x80, 0x80);
 const SUCCESS: RGBColor = RGBColor(0x2c, 0xa0, 0x2c);
 const FAILURE: RGBColor = RGBColor(0xd6, 0x27, 0x28);
@@ -358,8 +360,14 @@ fn draw_reliability(root: &Area<'_>, tau: f64, pools: &[(String, Pooled)]) -> Dr
             .margin(15)
             .x_label_area_size(55)
             .y_label_area_size(70)
-            .build_cartesian_2d(0f64..1f64, 0f64..1.12f64)?;
-        let y_fmt = |y: &f64| if *y > 1.0 + 1e-9 { String::new() } else { format!("{y:.1}") };
+            .build_cartesian_2d(0f64..1f64, 0f64..1.32f64)?;
+        let y_fmt = |y: &f64| {
+            if *y > 1.0 + 1e-9 {
+                String::new()
+            } else {
+                format!("{y:.1}")
+            }
+        };
         chart
             .configure_mesh()
             .x_desc("predicted failure probability")
@@ -377,7 +385,9 @@ fn draw_reliability(root: &Area<'_>, tau: f64, pools: &[(String, Pooled)]) -> Dr
                 )
             }))?
             .label("observed failure frequency (bar), bin count above")
-            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 18, y + 6)], c.mix(0.55).filled()));
+            .legend(move |(x, y)| {
+                Rectangle::new([(x, y - 6), (x + 18, y + 6)], c.mix(0.55).filled())
+            });
         chart
             .draw_series(DashedLineSeries::new(
                 [(0.0, 0.0), (1.0, 1.0)],
@@ -515,9 +525,12 @@ fn draw_violins(root: &Area<'_>, tau: f64, pools: &[(String, Pooled)]) -> DrawRe
             let d = kde(values, &grid);
             let peak = d.iter().copied().fold(0.0, f64::max).max(1e-12);
             let half = |i: usize| 0.4 * d[i] / peak;
-            let outline: Vec<(f64, f64)> = (0..grid.len())
+            // Trim the tails where the violin is thinner than 0.5 % of its width.
+            let inside: Vec<usize> = (0..grid.len()).filter(|&i| d[i] > 0.005 * peak).collect();
+            let (first, last) = (inside[0], inside[inside.len() - 1]);
+            let outline: Vec<(f64, f64)> = (first..=last)
                 .map(|i| (centre - half(i), grid[i]))
-                .chain((0..grid.len()).rev().map(|i| (centre + half(i), grid[i])))
+                .chain((first..=last).rev().map(|i| (centre + half(i), grid[i])))
                 .collect();
             chart.draw_series([Polygon::new(outline.clone(), c.mix(0.45).filled())])?;
             chart.draw_series([PathElement::new(outline, c.stroke_width(2))])?;
@@ -644,6 +657,8 @@ fn draw_pr(root: &Area<'_>, tau: f64, pools: &[(String, Pooled)]) -> DrawResult 
 }
 
 fn draw_efficiency(root: &Area<'_>, tau: f64, curves: &[&SampleEfficiency]) -> DrawResult {
+    let (root, foot) = root.split_vertically(CHART_SIZE_PX.1 - FOOTNOTE_PX);
+    let root = &root;
     let pts = |e: &SampleEfficiency| -> Vec<(f64, f64, f64, bool)> {
         e.points
             .iter()
@@ -666,15 +681,20 @@ fn draw_efficiency(root: &Area<'_>, tau: f64, curves: &[&SampleEfficiency]) -> D
     let y_lo = (((lowest - 0.02) * 10.0).floor() / 10.0).clamp(0.0, 0.9);
     let folds = curves.first().map_or(0, |e| e.folds);
     let mut chart = ChartBuilder::on(root)
-        .caption(
-            format!("Sample efficiency, τ = {tau}°"),
-            font(24),
-        )
+        .caption(format!("Sample efficiency, τ = {tau}°"), font(24))
         .margin(20)
         .x_label_area_size(60)
         .y_label_area_size(75)
         .build_cartesian_2d((x_lo..x_hi).log_scale(), y_lo..1.0f64)?;
-    let x_fmt = |x: &f64| format!("{x:.0}");
+    // Label 1, 2, 3 and 5 × 10^k only: the log axis has a grid line at every integer multiple.
+    let x_fmt = |x: &f64| {
+        let m = x / 10f64.powf(x.log10().floor());
+        if [1.0, 2.0, 3.0, 5.0].iter().any(|v| (m - v).abs() < 1e-6) {
+            format!("{x:.0}")
+        } else {
+            String::new()
+        }
+    };
     chart
         .configure_mesh()
         .x_desc("training samples per object (count, log scale)")
@@ -727,17 +747,20 @@ fn draw_efficiency(root: &Area<'_>, tau: f64, curves: &[&SampleEfficiency]) -> D
         .background_style(WHITE.mix(0.85))
         .border_style(GREY)
         .draw()?;
-    root.draw(&Text::new(
+    foot.draw(&Text::new(
         format!(
-            "each training fold subsampled (seeded); band: std over {folds} folds × repeats"
+            "each training fold subsampled (seeded) to n per object, tested on the other {} folds; band: ± std over folds × repeats",
+            folds.saturating_sub(1)
         ),
-        (20, CHART_SIZE_PX.1 as i32 - 22),
+        (20, 4),
         font(14),
     ))?;
     Ok(())
 }
 
 fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
+    let (root, foot) = root.split_vertically(CHART_SIZE_PX.1 - FOOTNOTE_PX);
+    let root = &root;
     let tau = table.tau_deg;
     let n_bins = table.bins.len();
     let series = 1 + table.methods.len();
@@ -751,10 +774,7 @@ fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
         .margin(20)
         .x_label_area_size(60)
         .y_label_area_size(75)
-        .build_cartesian_2d(
-            FixedTicks::new(0.0..n_bins as f64, keys),
-            0f64..1.3f64,
-        )?;
+        .build_cartesian_2d(FixedTicks::new(0.0..n_bins as f64, keys), 0f64..1.3f64)?;
     let labels: Vec<String> = table
         .bins
         .iter()
@@ -766,12 +786,18 @@ fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
             .cloned()
             .unwrap_or_default()
     };
-    let y_fmt = |y: &f64| if *y > 1.0 + 1e-9 { String::new() } else { format!("{y:.1}") };
+    let y_fmt = |y: &f64| {
+        if *y > 1.0 + 1e-9 {
+            String::new()
+        } else {
+            format!("{y:.1}")
+        }
+    };
     chart
         .configure_mesh()
         .disable_x_mesh()
         .x_desc("occlusion = 1 − visib_fract (%)")
-        .y_desc("fraction: failure rate ε_τ, AUROC")
+        .y_desc("failure rate ε, AUROC (fraction)")
         .x_label_formatter(&x_fmt)
         .y_label_formatter(&y_fmt)
         .axis_desc_style(font(18))
@@ -800,7 +826,7 @@ fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
             let (x0, x1) = bar(i, 0);
             Rectangle::new([(x0, 0.0), (x1, r)], GREY.mix(0.7).filled())
         }))?
-        .label("failure rate ε_τ")
+        .label(format!("failure rate ε (rotation error > {tau}°)"))
         .legend(|(x, y)| Rectangle::new([(x, y - 6), (x + 18, y + 6)], GREY.mix(0.7).filled()));
     chart.draw_series(rates.iter().map(|&(i, r)| {
         let (x0, x1) = bar(i, 0);
@@ -820,7 +846,9 @@ fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
                 Rectangle::new([(x0, 0.0), (x1, a)], c.mix(0.8).filled())
             }))?
             .label(format!("AUROC {name}"))
-            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 18, y + 6)], c.mix(0.8).filled()));
+            .legend(move |(x, y)| {
+                Rectangle::new([(x, y - 6), (x + 18, y + 6)], c.mix(0.8).filled())
+            });
         chart.draw_series(vals.iter().map(|&(i, a)| {
             let (x0, x1) = bar(i, m + 1);
             value_label((x0 + x1) / 2.0, a)
@@ -840,9 +868,9 @@ fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
         .background_style(WHITE.mix(0.85))
         .border_style(GREY)
         .draw()?;
-    root.draw(&Text::new(
-        "values over bars in %; a missing AUROC bar: one class only in the bin",
-        (20, CHART_SIZE_PX.1 as i32 - 22),
+    foot.draw(&Text::new(
+        "values over bars in %; n: labelled detections per bin; no AUROC bar: one class only in the bin",
+        (20, 4),
         font(14),
     ))?;
     Ok(())
@@ -871,7 +899,7 @@ mod tests {
                     rng.random::<f64>() * 5.0
                 };
                 let f = f64::from(u8::from(failed));
-                let good = (0.2 + 0.6 * f + 0.25 * (rng.random::<f64>() - 0.5)).clamp(0.0, 1.0);
+                let good = (0.25 + 0.45 * f + 0.6 * (rng.random::<f64>() - 0.5)).clamp(0.0, 1.0);
                 let weak = (0.4 + 0.15 * f + 0.4 * (rng.random::<f64>() - 0.5)).clamp(0.0, 1.0);
                 let mut p_fail = BTreeMap::new();
                 p_fail.insert("metapose@5".to_string(), good);
@@ -999,7 +1027,10 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         let records = synthetic_records(600, 7);
         // τ = 10 has no test predictions: only the visibility plot is written for it.
-        let eff = [efficiency("metapose", 0.62), efficiency("max-confidence", 0.55)];
+        let eff = [
+            efficiency("metapose", 0.62),
+            efficiency("max-confidence", 0.55),
+        ];
         let files = write_plots(&dir, &records, &report(&[5.0, 10.0]), &eff).unwrap();
         let names: Vec<String> = files
             .iter()
@@ -1029,10 +1060,145 @@ mod tests {
             // Not blank: a good share of the pixels is not white.
             let rgb = img.to_rgb8();
             let inked = rgb.pixels().filter(|p| p.0 != [255, 255, 255]).count();
-            assert!(inked > rgb.pixels().len() / 50, "{name}: {inked} inked pixels");
+            assert!(
+                inked > rgb.pixels().len() / 50,
+                "{name}: {inked} inked pixels"
+            );
         }
         let md = plots_markdown(&dir, &files);
         assert!(md.contains("![roc_tau5](roc_tau5.png)"), "{md}");
+        if std::env::var_os("METAPOSE_KEEP_PLOTS").is_none() {
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+
+    fn random_axis(rng: &mut Pcg64Mcg) -> nalgebra::Vector3<f64> {
+        nalgebra::Vector3::new(
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+            rng.random::<f64>() - 0.5,
+        )
+    }
+
+    /// Records with real keypoints and poses: the keypoints are the ground truth's projections
+    /// (1 px noise), the PnP pose is the ground truth turned by 0–15°, so the reprojection
+    /// features reveal the error; confidences only weakly.
+    fn feature_records(
+        n_per_object: usize,
+        seed: u64,
+    ) -> (
+        Vec<Record>,
+        BTreeMap<u32, (String, Vec<nalgebra::Vector3<f64>>)>,
+    ) {
+        use crate::geometry::{axis_angle, rotation_error_deg, Pose};
+        use nalgebra::Vector3;
+        let mut rng = Pcg64Mcg::seed_from_u64(seed);
+        let k = [600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0];
+        let cube: Vec<Vector3<f64>> = (0..8)
+            .map(|i| {
+                let c = |b: usize| if i & b != 0 { 40.0 } else { -40.0 };
+                Vector3::new(c(1), c(2), c(4) * 0.7)
+            })
+            .collect();
+        let mut models = BTreeMap::new();
+        models.insert(1, ("cube".to_string(), cube.clone()));
+        models.insert(
+            2,
+            ("brick".to_string(), cube.iter().map(|p| p * 1.5).collect()),
+        );
+        let mut records = Vec::new();
+        for (obj_id, (_, model)) in &models {
+            for i in 0..n_per_object {
+                let r_gt = axis_angle(random_axis(&mut rng), rng.random::<f64>() * 3.0);
+                let t_gt = Vector3::new(
+                    (rng.random::<f64>() - 0.5) * 100.0,
+                    (rng.random::<f64>() - 0.5) * 100.0,
+                    500.0 + rng.random::<f64>() * 400.0,
+                );
+                let gt = Pose::new(r_gt, t_gt);
+                let turn = (rng.random::<f64>() * 15.0).to_radians();
+                let est = Pose::new(axis_angle(random_axis(&mut rng), turn) * r_gt, t_gt);
+                let err = rotation_error_deg(&est.rotation, &r_gt);
+                let keypoints = model
+                    .iter()
+                    .map(|x| {
+                        let p = gt.transform(x);
+                        [
+                            k[0] * p.x / p.z + k[2] + rng.random::<f64>() - 0.5,
+                            k[4] * p.y / p.z + k[5] + rng.random::<f64>() - 0.5,
+                            (0.9 - 0.01 * err + 0.3 * (rng.random::<f64>() - 0.5)).clamp(0.0, 1.0),
+                        ]
+                    })
+                    .collect();
+                records.push(Record {
+                    scene_id: 1,
+                    im_id: i as u32,
+                    obj_id: *obj_id,
+                    inst: 0,
+                    status: "ok".into(),
+                    reason: None,
+                    visib_fract: Some(rng.random()),
+                    bbox: [0.0; 4],
+                    k,
+                    r: Some(est.rotation_row_major()),
+                    t: Some(est.translation_list_mm()),
+                    r_gt: gt.rotation_row_major(),
+                    t_gt: gt.translation_list_mm(),
+                    keypoints,
+                    rot_err_deg: Some(err),
+                    rot_err_sym_deg: Some(err),
+                    trans_err_mm: Some(0.0),
+                    fold: None,
+                    p_fail: BTreeMap::new(),
+                    timing_us: BTreeMap::new(),
+                });
+            }
+        }
+        (records, models)
+    }
+
+    #[test]
+    fn evaluate_then_analyses_then_plots_end_to_end() {
+        use crate::eval::analysis::sample_efficiency_all;
+        use crate::eval::report::{evaluate, ProtocolSettings};
+        let (mut records, models) = feature_records(150, 11);
+        let settings = ProtocolSettings {
+            taus_deg: vec![5.0],
+            folds: 5,
+            seed: 3,
+        };
+        let report = evaluate(
+            "synthetic",
+            &mut records,
+            &models,
+            &settings,
+            BTreeMap::new(),
+        );
+        let eff_settings = EfficiencySettings {
+            sizes: vec![10, 20],
+            include_all: true,
+            repeats: 1,
+            seed: 0,
+        };
+        let eff = sample_efficiency_all(&records, &models, &settings, &eff_settings);
+        assert_eq!(eff.len(), 2);
+        assert_eq!(
+            eff.iter()
+                .map(|e| (e.tau_deg, e.method.as_str()))
+                .collect::<Vec<_>>(),
+            [(5.0, "metapose"), (5.0, "max-confidence")]
+        );
+        // The full folds are the protocol: 30 training samples per object and fold.
+        assert_eq!(eff[0].points[2].requested, None);
+        assert_eq!(eff[0].points[2].train_samples, 30.0);
+        let full = eff[0].points[2].auroc.mean;
+        assert!(full > 0.8, "{eff:?}");
+        assert!(full > eff[1].points[2].auroc.mean, "{eff:?}");
+        let table = by_visibility(&records, 5.0);
+        assert_eq!(table.bins.iter().map(|b| b.detections).sum::<usize>(), 300);
+        let dir = std::env::temp_dir().join(format!("metapose-plots-e2e-{}", std::process::id()));
+        let files = write_plots(&dir, &records, &report, &eff).unwrap();
+        assert_eq!(files.len(), 6, "{files:?}");
         if std::env::var_os("METAPOSE_KEEP_PLOTS").is_none() {
             let _ = std::fs::remove_dir_all(&dir);
         }

@@ -144,7 +144,11 @@ pub fn evaluate(
                     let Some(row) = method.row(r, model) else {
                         continue;
                     };
-                    let err = if sym { r.rot_err_sym_deg } else { r.rot_err_deg };
+                    let err = if sym {
+                        r.rot_err_sym_deg
+                    } else {
+                        r.rot_err_deg
+                    };
                     let s = samples.entry(name.clone()).or_default();
                     s.rows.push(row);
                     s.labels.push(err.unwrap_or(f64::INFINITY) > tau);
@@ -219,7 +223,10 @@ pub fn markdown(report: &Report) -> String {
     );
     for labels in ["geodesic", "symmetry-aware"] {
         let _ = writeln!(md, "## Labels: {labels} rotation error\n");
-        let _ = writeln!(md, "| τ | method | objects | failure rate | Acc | F1 | AUROC | AUPRC | ECE |");
+        let _ = writeln!(
+            md,
+            "| τ | method | objects | failure rate | Acc | F1 | AUROC | AUPRC | ECE |"
+        );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
         for r in report.results.iter().filter(|r| r.labels == labels) {
             let row = &r.row;
