@@ -1083,13 +1083,10 @@ mod tests {
     /// Records with real keypoints and poses: the keypoints are the ground truth's projections
     /// (1 px noise), the PnP pose is the ground truth turned by 0–15°, so the reprojection
     /// features reveal the error; confidences only weakly.
-    fn feature_records(
-        n_per_object: usize,
-        seed: u64,
-    ) -> (
-        Vec<Record>,
-        BTreeMap<u32, (String, Vec<nalgebra::Vector3<f64>>)>,
-    ) {
+    /// Object id → (name, model keypoints in mm), as [`evaluate`](crate::eval::report::evaluate) takes.
+    type Models = BTreeMap<u32, (String, Vec<nalgebra::Vector3<f64>>)>;
+
+    fn feature_records(n_per_object: usize, seed: u64) -> (Vec<Record>, Models) {
         use crate::geometry::{axis_angle, rotation_error_deg, Pose};
         use nalgebra::Vector3;
         let mut rng = Pcg64Mcg::seed_from_u64(seed);
