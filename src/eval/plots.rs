@@ -526,8 +526,10 @@ fn draw_violins(root: &Area<'_>, tau: f64, pools: &[(String, Pooled)]) -> DrawRe
             let peak = d.iter().copied().fold(0.0, f64::max).max(1e-12);
             let half = |i: usize| 0.4 * d[i] / peak;
             // Trim the tails where the violin is thinner than 0.5 % of its width.
-            let inside: Vec<usize> = (0..grid.len()).filter(|&i| d[i] > 0.005 * peak).collect();
-            let (first, last) = (inside[0], inside[inside.len() - 1]);
+            let first = (0..grid.len()).find(|&i| d[i] > 0.005 * peak).unwrap_or(0);
+            let last = (0..grid.len())
+                .rfind(|&i| d[i] > 0.005 * peak)
+                .unwrap_or(grid.len() - 1);
             let outline: Vec<(f64, f64)> = (first..=last)
                 .map(|i| (centre - half(i), grid[i]))
                 .chain((first..=last).rev().map(|i| (centre + half(i), grid[i])))
@@ -1189,6 +1191,17 @@ mod tests {
         assert_eq!(eff[0].points[2].requested, None);
         assert_eq!(eff[0].points[2].train_samples, 30.0);
         let full = eff[0].points[2].auroc.mean;
+        // The full-fold point is the protocol itself: the report's pooled ("all") AUROC.
+        let row = report
+            .results
+            .iter()
+            .find(|r| r.labels == "geodesic" && r.row.method == "metapose" && r.row.object == "all")
+            .unwrap();
+        assert!(
+            (row.row.auroc.mean - full).abs() < 1e-12,
+            "{row:?} vs {full}"
+        );
+        assert!((row.row.auroc.std - eff[0].points[2].auroc.std).abs() < 1e-12);
         assert!(full > 0.8, "{eff:?}");
         assert!(full > eff[1].points[2].auroc.mean, "{eff:?}");
         let table = by_visibility(&records, 5.0);
