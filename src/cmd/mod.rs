@@ -1,5 +1,7 @@
 //! One module per subcommand; each exposes `Args` (clap) and `run(args) -> anyhow::Result<()>`.
 
+pub mod eval;
 pub mod metrics;
 pub mod pnp;
 pub mod synth;
+pub mod train_detectors;

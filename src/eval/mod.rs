@@ -2,6 +2,8 @@
 //! protocol, the report, the analyses behind its plots and tables, and the plots.
 
 pub mod analysis;
+#[cfg(feature = "onnx")]
+pub mod dataset;
 pub mod metrics;
 pub mod plots;
 pub mod protocol;

@@ -965,6 +965,8 @@ mod tests {
                 })
                 .collect(),
             timing_us: BTreeMap::new(),
+            visibility: Vec::new(),
+            sample_efficiency: Vec::new(),
         }
     }
 

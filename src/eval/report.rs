@@ -4,7 +4,6 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::Path;
 
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -79,6 +78,12 @@ pub struct Report {
     pub results: Vec<ReportRow>,
     /// Median stage timings, µs.
     pub timing_us: BTreeMap<String, f64>,
+    /// Failure rate and detector AUROC per occlusion bin, per τ (the paper's occlusion table).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub visibility: Vec<super::analysis::VisibilityTable>,
+    /// AUROC against the number of training samples per object.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub sample_efficiency: Vec<super::analysis::SampleEfficiency>,
 }
 
 /// The protocol block of `report.json`.
@@ -195,6 +200,8 @@ pub fn evaluate(
         },
         results,
         timing_us,
+        visibility: Vec::new(),
+        sample_efficiency: Vec::new(),
     }
 }
 
@@ -275,15 +282,4 @@ pub fn markdown(report: &Report) -> String {
         }
     }
     md
-}
-
-/// Writes `report.json` and `report.md` into `dir`.
-///
-/// # Errors
-/// I/O errors, with the path.
-pub fn write_report(dir: &Path, report: &Report) -> std::io::Result<()> {
-    std::fs::create_dir_all(dir)?;
-    let json = serde_json::to_string_pretty(report).map_err(std::io::Error::other)?;
-    std::fs::write(dir.join("report.json"), json)?;
-    std::fs::write(dir.join("report.md"), markdown(report))
 }

@@ -1,0 +1,202 @@
+//! `metapose eval`: the pipeline over a BOP dataset (records cached), the paper's protocol for
+//! every method, and the report (`report.json`, `report.md`, `records.jsonl`).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::Context;
+use metapose::bop::BopDataset;
+use metapose::eval::analysis::{
+    by_visibility, sample_efficiency_all, visibility_markdown, EfficiencySettings,
+};
+use metapose::eval::dataset::{run_dataset_with, BoxNoise, DatasetRun};
+use metapose::eval::plots::{plots_markdown, write_plots};
+use metapose::eval::records::{read_records, write_records, Record};
+use metapose::eval::report::{evaluate, markdown, ProtocolSettings};
+use metapose::keypoints::KeypointNetwork;
+use metapose::pipeline::{Pipeline, PipelineConfig};
+use serde::{Deserialize, Serialize};
+
+/// Arguments of `metapose eval`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// BOP dataset root (holding `<split>/` and `models/`).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Split to evaluate.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Folder for report.json, report.md and records.jsonl.
+    #[arg(long)]
+    report: PathBuf,
+    /// Thresholds τ on the rotation error, degrees, comma-separated.
+    #[arg(long, default_value = "5,10", value_delimiter = ',')]
+    tau: Vec<f64>,
+    /// Cross-validation folds k.
+    #[arg(long, default_value_t = 5)]
+    folds: usize,
+    /// Seed of the fold assignment and of the box noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Model card of the keypoint network.
+    #[arg(long, default_value = "models/keypoints.yaml")]
+    model: PathBuf,
+    /// onnxruntime intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Centre noise of the simulated 2D detector, fraction of the box size (0 = GT boxes).
+    #[arg(long, default_value_t = 0.05)]
+    box_centre_noise: f64,
+    /// Log-scale noise of the simulated 2D detector (0 = GT boxes).
+    #[arg(long, default_value_t = 0.05)]
+    box_scale_noise: f64,
+    /// Evaluate only the first N images.
+    #[arg(long)]
+    max_images: Option<usize>,
+    /// Re-run the pipeline even if cached records match.
+    #[arg(long)]
+    fresh: bool,
+}
+
+/// What the cached records were made from; a mismatch re-runs the pipeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct CacheKey {
+    dataset: String,
+    split: String,
+    model_card: String,
+    model_card_bytes: u64,
+    box_centre_noise: f64,
+    box_scale_noise: f64,
+    seed: u64,
+    max_images: Option<usize>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Runs the evaluation.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.report)
+        .with_context(|| format!("creating {}", args.report.display()))?;
+    let dataset = BopDataset::open(&args.dataset, &args.split)?;
+    let card_meta = std::fs::metadata(&args.model)
+        .with_context(|| format!("model card {}", args.model.display()))?;
+    let key = CacheKey {
+        dataset: args.dataset.display().to_string(),
+        split: args.split.clone(),
+        model_card: args.model.display().to_string(),
+        model_card_bytes: card_meta.len(),
+        box_centre_noise: args.box_centre_noise,
+        box_scale_noise: args.box_scale_noise,
+        seed: args.seed,
+        max_images: args.max_images,
+    };
+    let records_path = args.report.join("records.jsonl");
+    let key_path = args.report.join("records.key.json");
+    let cached = (!args.fresh)
+        .then(|| std::fs::read_to_string(&key_path).ok())
+        .flatten()
+        .and_then(|s| serde_json::from_str::<CacheKey>(&s).ok())
+        .is_some_and(|k| k == key)
+        && records_path.exists();
+    let network = KeypointNetwork::load(&args.model, args.threads)?;
+    let card = network.card().clone();
+    let mut records: Vec<Record> = if cached {
+        tracing::info!(path = %records_path.display(), "reusing cached records");
+        read_records(&records_path)?
+    } else {
+        let mut pipeline = Pipeline::new(network, PipelineConfig::default());
+        let noise =
+            (args.box_centre_noise > 0.0 || args.box_scale_noise > 0.0).then_some(BoxNoise {
+                centre_sigma: args.box_centre_noise,
+                scale_sigma: args.box_scale_noise,
+                seed: args.seed,
+            });
+        let mut total = 0usize;
+        for &id in dataset.scene_ids() {
+            total += dataset.scene(id)?.camera.len();
+        }
+        let total = total.min(args.max_images.unwrap_or(usize::MAX));
+        let bar = indicatif::ProgressBar::new(total as u64).with_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:40} {pos}/{len} images {per_sec} eta {eta} {msg}",
+            )
+            .expect("valid template"),
+        );
+        let mut out = Vec::new();
+        run_dataset_with(
+            &dataset,
+            &mut pipeline,
+            &DatasetRun {
+                noise,
+                max_images: args.max_images,
+            },
+            |recs, images| {
+                out.extend(recs);
+                bar.set_position(images as u64);
+                bar.set_message(format!("{} detections", out.len()));
+            },
+        )?;
+        bar.finish();
+        write_records(&records_path, &out)?;
+        std::fs::write(&key_path, serde_json::to_string_pretty(&key)?)?;
+        out
+    };
+    let model_keypoints = card
+        .objects
+        .iter()
+        .map(|o| (o.id, (o.name.clone(), o.keypoints())))
+        .collect();
+    let mut timing: BTreeMap<String, f64> = BTreeMap::new();
+    for name in ["keypoints_per_crop", "pnp", "features", "detector"] {
+        let v: Vec<f64> = records
+            .iter()
+            .filter_map(|r| r.timing_us.get(name).copied())
+            .filter(|v| *v > 0.0)
+            .collect();
+        timing.insert(name.to_string(), median(v));
+    }
+    let settings = ProtocolSettings {
+        taus_deg: args.tau.clone(),
+        folds: args.folds,
+        seed: args.seed,
+    };
+    let mut report = evaluate(
+        &format!("{} ({})", args.dataset.display(), args.split),
+        &mut records,
+        &model_keypoints,
+        &settings,
+        timing,
+    );
+    report.visibility = settings
+        .taus_deg
+        .iter()
+        .map(|&t| by_visibility(&records, t))
+        .collect();
+    report.sample_efficiency = sample_efficiency_all(
+        &records,
+        &model_keypoints,
+        &settings,
+        &EfficiencySettings::default(),
+    );
+    let files = write_plots(&args.report, &records, &report, &report.sample_efficiency)?;
+    let md = format!(
+        "{}\n{}\n{}",
+        markdown(&report),
+        visibility_markdown(&report.visibility),
+        plots_markdown(&args.report, &files)
+    );
+    let json = serde_json::to_string_pretty(&report)?;
+    std::fs::write(args.report.join("report.json"), json)
+        .with_context(|| format!("writing {}", args.report.join("report.json").display()))?;
+    std::fs::write(args.report.join("report.md"), &md)
+        .with_context(|| format!("writing {}", args.report.join("report.md").display()))?;
+    write_records(&records_path, &records)?;
+    print!("{md}");
+    Ok(())
+}
