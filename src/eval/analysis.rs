@@ -92,29 +92,6 @@ pub fn pooled(records: &[Record], method: &str, tau_deg: f64) -> Pooled {
     out
 }
 
-/// Cumulative (false positives, true positives, threshold) at each distinct score, from the
-/// highest score down (scikit-learn's `_binary_clf_curve`).
-fn clf_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64, f64)> {
-    let mut order: Vec<usize> = (0..scores.len()).collect();
-    order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-    let mut out = Vec::new();
-    let (mut fp, mut tp) = (0.0, 0.0);
-    for (rank, &i) in order.iter().enumerate() {
-        if labels[i] {
-            tp += 1.0;
-        } else {
-            fp += 1.0;
-        }
-        if order
-            .get(rank + 1)
-            .is_none_or(|&next| scores[next] != scores[i])
-        {
-            out.push((fp, tp, scores[i]));
-        }
-    }
-    out
-}
-
 /// ROC curve points (false positive rate, true positive rate), from (0, 0) through one point
 /// per distinct score (highest first) to (1, 1); its trapezoidal area is [`auroc`]. Empty when
 /// a class is missing or the lengths differ.
@@ -122,7 +99,7 @@ pub fn roc_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
     if labels.len() != scores.len() {
         return Vec::new();
     }
-    let curve = clf_curve(labels, scores);
+    let curve = crate::eval::metrics::binary_clf_curve(labels, scores);
     let Some(&(n_neg, n_pos, _)) = curve.last() else {
         return Vec::new();
     };
@@ -142,7 +119,7 @@ pub fn pr_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
     if labels.len() != scores.len() {
         return Vec::new();
     }
-    let curve = clf_curve(labels, scores);
+    let curve = crate::eval::metrics::binary_clf_curve(labels, scores);
     let Some(&(_, n_pos, _)) = curve.last() else {
         return Vec::new();
     };

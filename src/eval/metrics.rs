@@ -43,9 +43,10 @@ fn check(labels: &[bool], scores: &[f64]) -> Result<(), MetricError> {
     Ok(())
 }
 
-/// Cumulative (false positives, true positives) at each distinct score, from the highest score
-/// down: scikit-learn's `_binary_clf_curve`.
-fn binary_clf_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
+/// Cumulative (false positives, true positives, threshold) at each distinct score, from the
+/// highest score down: scikit-learn's `_binary_clf_curve`. Shared by the metrics and the ROC
+/// and PR curves of the plots.
+pub fn binary_clf_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64, f64)> {
     let mut order: Vec<usize> = (0..scores.len()).collect();
     order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
     let mut out = Vec::new();
@@ -60,7 +61,7 @@ fn binary_clf_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
             .get(rank + 1)
             .is_none_or(|&next| scores[next] != scores[i]);
         if last_of_tie {
-            out.push((fp, tp));
+            out.push((fp, tp, scores[i]));
         }
     }
     out
@@ -74,13 +75,13 @@ fn binary_clf_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
 pub fn auroc(labels: &[bool], scores: &[f64]) -> Result<f64, MetricError> {
     check(labels, scores)?;
     let curve = binary_clf_curve(labels, scores);
-    let (n_neg, n_pos) = *curve.last().expect("non-empty");
+    let (n_neg, n_pos, _) = *curve.last().expect("non-empty");
     if n_pos == 0.0 || n_neg == 0.0 {
         return Ok(f64::NAN);
     }
     let mut area = 0.0;
     let (mut x0, mut y0) = (0.0, 0.0);
-    for &(fp, tp) in &curve {
+    for &(fp, tp, _) in &curve {
         let (x1, y1) = (fp / n_neg, tp / n_pos);
         area += (x1 - x0) * (y0 + y1) * 0.5;
         (x0, y0) = (x1, y1);
@@ -102,7 +103,7 @@ pub fn auprc(labels: &[bool], scores: &[f64]) -> Result<f64, MetricError> {
     }
     let mut ap = 0.0;
     let mut r_prev = 0.0;
-    for &(fp, tp) in &curve {
+    for &(fp, tp, _) in &curve {
         let r = tp / n_pos;
         let p = tp / (tp + fp);
         ap += (r - r_prev) * p;
