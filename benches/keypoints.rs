@@ -19,7 +19,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn python_ms(model: &Path, batch: usize) -> f64 {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let py = std::env::var("METAPOSE_PYTHON").unwrap_or_else(|_| root.join(".venv/bin/python").display().to_string());
+    let py = std::env::var("METAPOSE_PYTHON")
+        .unwrap_or_else(|_| root.join(".venv/bin/python").display().to_string());
     let mut child = Command::new(py)
         .arg(root.join("tests/interop/onnx_peer.py"))
         .arg("bench")
@@ -46,7 +47,12 @@ fn main() {
     let model = root.join("models").join(&net.card().model);
     let (w, h) = (640usize, 480usize);
     let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 251) as u8).collect();
-    let image = RgbView { width: w, height: h, stride: 3 * w, data: &data };
+    let image = RgbView {
+        width: w,
+        height: h,
+        stride: 3 * w,
+        data: &data,
+    };
     let objects = net.card().objects.len();
     for batch in [1usize, 8] {
         let requests: Vec<CropRequest> = (0..batch)

@@ -1,0 +1,133 @@
+//! `metapose eval` end to end on a small testbed rendered inside the test, with the tiny fixture
+//! network (`tests/fixtures/keypoints/`: random weights, so most detections are unscored with a
+//! reason, which is what this test checks the plumbing of): one record per
+//! detection (scored or with its reason), a report.json of the DESIGN.md schema, and cached
+//! records reused on the second run.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use serde_json::Value;
+
+fn run(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_metapose"))
+        .args(args)
+        .current_dir(common::repo())
+        .output()
+        .expect("metapose runs");
+    assert!(
+        out.status.success(),
+        "metapose {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+#[test]
+fn eval_scores_every_detection_and_caches_records() {
+    let dir: PathBuf = std::env::temp_dir().join(format!("metapose-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let report = dir.join("report");
+    run(&[
+        "synth",
+        "--out",
+        data.to_str().unwrap(),
+        "--split",
+        "test",
+        "--scenes",
+        "2",
+        "--images-per-scene",
+        "6",
+        "--seed",
+        "77",
+    ]);
+    run(&[
+        "eval",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "--folds",
+        "2",
+        "--seed",
+        "1",
+        "--model",
+        "tests/fixtures/keypoints/tiny.yaml",
+    ]);
+    let rep: Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).unwrap())
+            .unwrap();
+    let records: Vec<Value> = std::fs::read_to_string(report.join("records.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // Every GT instance with a visible box entered the pipeline and left it as one record.
+    let mut visible = 0;
+    for scene in ["000000", "000001"] {
+        let info: Value = serde_json::from_str(
+            &std::fs::read_to_string(data.join("test").join(scene).join("scene_gt_info.json"))
+                .unwrap(),
+        )
+        .unwrap();
+        for (_, insts) in info.as_object().unwrap() {
+            visible += insts
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|i| {
+                    i["bbox_visib"][2].as_i64().unwrap() > 0
+                        && i["bbox_visib"][3].as_i64().unwrap() > 0
+                })
+                .count();
+        }
+    }
+    assert_eq!(records.len(), visible);
+    assert_eq!(rep["detections"].as_u64().unwrap() as usize, visible);
+    let unscored: u64 = rep["unscored"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(rep["scored"].as_u64().unwrap() + unscored, visible as u64);
+    for r in &records {
+        assert!(r["status"].is_string());
+        if r["status"] == "ok" {
+            assert!(r["rot_err_deg"].as_f64().unwrap() >= 0.0);
+            assert!(r["keypoints"].as_array().unwrap().len() >= 8);
+        }
+    }
+    assert_eq!(rep["protocol"]["name"], "reverse-k-fold");
+    let methods: Vec<&str> = rep["results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["method"].as_str().unwrap())
+        .collect();
+    assert!(methods.contains(&"metapose") && methods.contains(&"max-confidence"));
+    // Second run reuses the records (and gives the same report).
+    let t0 = std::time::Instant::now();
+    run(&[
+        "eval",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--report",
+        report.to_str().unwrap(),
+        "--folds",
+        "2",
+        "--seed",
+        "1",
+        "--model",
+        "tests/fixtures/keypoints/tiny.yaml",
+    ]);
+    let again: Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(again["results"], rep["results"]);
+    println!("cached re-run took {:?}", t0.elapsed());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,216 @@
+//! The keypoint network through ort against independent peers (on the tiny fixture model): Python onnxruntime gives the
+//! same heatmaps for the same input (≤ 1e-4), the Rust crop equals a numpy implementation of the
+//! card's mapping, and bad input (unknown object, boxes without area or off the image, a model
+//! that does not match its card, a missing model) is a clear error, never a panic.
+
+mod common;
+
+use std::path::PathBuf;
+
+use metapose::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
+use rand::{Rng, SeedableRng};
+use serde_json::{json, Value};
+
+/// The test fixture: a tiny random-weight model with the real model's interface and card
+/// (`tests/fixtures/keypoints/make_tiny_model.py`), so these tests do not depend on the trained
+/// network.
+fn fixture_dir() -> PathBuf {
+    common::repo().join("tests/fixtures/keypoints")
+}
+
+fn card() -> PathBuf {
+    fixture_dir().join("tiny.yaml")
+}
+
+fn network() -> KeypointNetwork {
+    KeypointNetwork::load(&card(), 2).expect("the fixture card and model load")
+}
+
+#[test]
+fn ort_heatmaps_equal_python_onnxruntime() {
+    let mut net = network();
+    let (h, w) = (net.card().input.height, net.card().input.width);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+    let batch = 3;
+    let input: Vec<f32> = (0..batch * 3 * h * w)
+        .map(|_| rng.random::<f32>() * 4.0 - 2.0)
+        .collect();
+    let ours = net.run_raw(&input, batch).unwrap();
+    let req = json!({"shape": [batch, 3, h, w], "data": input});
+    let model = fixture_dir().join(&net.card().model);
+    let out: Value = serde_json::from_str(&common::python_peer(
+        "onnx_peer.py",
+        &["heatmaps", model.to_str().unwrap()],
+        req.to_string().as_bytes(),
+    ))
+    .unwrap();
+    let theirs: Vec<f64> = out["data"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(ours.len(), theirs.len());
+    let max = ours
+        .iter()
+        .zip(&theirs)
+        .map(|(a, b)| (f64::from(*a) - b).abs())
+        .fold(0.0, f64::max);
+    println!(
+        "max |ort − onnxruntime (Python)| over {} heatmap values: {max:.2e}",
+        ours.len()
+    );
+    assert!(max <= 1e-4, "heatmaps differ by {max}");
+}
+
+#[test]
+fn crop_equals_numpy_implementation_of_the_card_mapping() {
+    let net = network();
+    let c = net.card().clone();
+    let n = c.input.width;
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(4);
+    let (iw, ih) = (64usize, 48usize);
+    let data: Vec<u8> = (0..iw * ih * 3).map(|_| rng.random()).collect();
+    let image: Vec<Vec<[u8; 3]>> = (0..ih)
+        .map(|y| {
+            (0..iw)
+                .map(|x| {
+                    let o = 3 * (y * iw + x);
+                    [data[o], data[o + 1], data[o + 2]]
+                })
+                .collect()
+        })
+        .collect();
+    // A box inside, one cut by the left edge, one tiny.
+    for b in [
+        [10.3, 8.7, 30.0, 20.5],
+        [-12.0, 5.0, 25.0, 30.0],
+        [40.0, 30.0, 3.0, 2.0],
+    ] {
+        let view = RgbView {
+            width: iw,
+            height: ih,
+            stride: 3 * iw,
+            data: &data,
+        };
+        let win = CropWindow::from_box(b, c.crop.factor, iw, ih).unwrap();
+        let mut ours = vec![0.0f32; 3 * n * n];
+        metapose::keypoints::crop::resample_normalised(
+            &view,
+            &win,
+            n,
+            c.input.mean,
+            c.input.std,
+            &mut ours,
+        );
+        let req = json!({"image": image, "box": b, "factor": c.crop.factor, "n": n, "mean": c.input.mean, "std": c.input.std});
+        let out: Value = serde_json::from_str(&common::python_peer(
+            "onnx_peer.py",
+            &["crop"],
+            req.to_string().as_bytes(),
+        ))
+        .unwrap();
+        let max = ours
+            .iter()
+            .zip(out["data"].as_array().unwrap())
+            .map(|(a, b)| (f64::from(*a) - b.as_f64().unwrap()).abs())
+            .fold(0.0, f64::max);
+        assert!(max <= 1e-4, "box {b:?}: crop differs by {max}");
+    }
+}
+
+#[test]
+fn bad_input_is_an_error() {
+    let mut net = network();
+    assert!(matches!(
+        net.object_index("no-such-object"),
+        Err(NetworkError::UnknownObject { .. })
+    ));
+    let data = vec![0u8; 64 * 48 * 3];
+    let view = RgbView {
+        width: 64,
+        height: 48,
+        stride: 192,
+        data: &data,
+    };
+    let zero = [CropRequest {
+        object: 0,
+        bbox_px: [10.0, 10.0, 0.0, 0.0],
+    }];
+    assert!(matches!(
+        net.predict(&view, &zero),
+        Err(NetworkError::Crop(_))
+    ));
+    let off = [CropRequest {
+        object: 0,
+        bbox_px: [500.0, 10.0, 20.0, 20.0],
+    }];
+    assert!(matches!(
+        net.predict(&view, &off),
+        Err(NetworkError::Crop(_))
+    ));
+    let short = RgbView {
+        width: 64,
+        height: 48,
+        stride: 192,
+        data: &data[..100],
+    };
+    let ok = [CropRequest {
+        object: 0,
+        bbox_px: [10.0, 10.0, 20.0, 20.0],
+    }];
+    assert!(matches!(
+        net.predict(&short, &ok),
+        Err(NetworkError::Crop(_))
+    ));
+    let bad_index = [CropRequest {
+        object: 99,
+        bbox_px: [10.0, 10.0, 20.0, 20.0],
+    }];
+    assert!(matches!(
+        net.predict(&view, &bad_index),
+        Err(NetworkError::UnknownObject { .. })
+    ));
+    // And a good crop still works afterwards.
+    let preds = net.predict(&view, &ok).unwrap();
+    assert_eq!(
+        preds[0].keypoints_px.len(),
+        net.card().objects[0].channel_count
+    );
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("metapose-kp-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn model_that_does_not_match_its_card_is_rejected() {
+    let dir = temp_dir("mismatch");
+    let text = std::fs::read_to_string(card()).unwrap();
+    let model_name = network().card().model.clone();
+    std::fs::copy(fixture_dir().join(&model_name), dir.join(&model_name)).unwrap();
+    // Claim one channel more than the model has (and give the extra channel to no object).
+    let channels = network().card().output.channels;
+    let bad = text.replacen(
+        &format!("channels: {channels}"),
+        &format!("channels: {}", channels + 1),
+        1,
+    );
+    assert_ne!(bad, text, "the card has an output channel count to change");
+    std::fs::write(dir.join("keypoints.yaml"), bad).unwrap();
+    let err = KeypointNetwork::load(&dir.join("keypoints.yaml"), 1).unwrap_err();
+    assert!(matches!(err, NetworkError::Mismatch { .. }), "{err}");
+    // A card whose model file is missing.
+    std::fs::remove_file(dir.join(&model_name)).unwrap();
+    std::fs::write(dir.join("keypoints.yaml"), &text).unwrap();
+    let err = KeypointNetwork::load(&dir.join("keypoints.yaml"), 1).unwrap_err();
+    assert!(matches!(err, NetworkError::MissingModel { .. }), "{err}");
+    assert!(err.to_string().contains(&model_name));
+    // A card that is not one.
+    std::fs::write(dir.join("keypoints.yaml"), "input: 3\n").unwrap();
+    let err = KeypointNetwork::load(&dir.join("keypoints.yaml"), 1).unwrap_err();
+    assert!(err.to_string().contains("keypoints.yaml"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
