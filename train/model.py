@@ -1,0 +1,91 @@
+"""Stacked hourglass, "lite": 2 stacks, 128 channels, bottleneck residuals, 128x128 input ->
+C x 32 x 32 heatmaps (Newell et al. 2016, sized for a CPU; ~1.2 M parameters)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+class Residual(nn.Module):
+    def __init__(self, cin, cout):
+        super().__init__()
+        mid = cout // 2
+        self.bn1 = nn.BatchNorm2d(cin)
+        self.c1 = nn.Conv2d(cin, mid, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(mid)
+        self.c2 = nn.Conv2d(mid, mid, 3, padding=1, bias=False)
+        self.bn3 = nn.BatchNorm2d(mid)
+        self.c3 = nn.Conv2d(mid, cout, 1)
+        self.skip = None if cin == cout else nn.Conv2d(cin, cout, 1)
+
+    def forward(self, x):
+        y = self.c1(F.relu(self.bn1(x)))
+        y = self.c2(F.relu(self.bn2(y)))
+        y = self.c3(F.relu(self.bn3(y)))
+        return y + (x if self.skip is None else self.skip(x))
+
+
+class Hourglass(nn.Module):
+    def __init__(self, depth, ch):
+        super().__init__()
+        self.up1 = Residual(ch, ch)
+        self.low1 = Residual(ch, ch)
+        self.low2 = Hourglass(depth - 1, ch) if depth > 1 else Residual(ch, ch)
+        self.low3 = Residual(ch, ch)
+
+    def forward(self, x):
+        up = self.up1(x)
+        low = self.low1(F.max_pool2d(x, 2))
+        low = self.low3(self.low2(low))
+        return up + F.interpolate(low, scale_factor=2.0, mode="nearest")
+
+
+class HourglassNet(nn.Module):
+    def __init__(self, out_channels, stacks=2, ch=128, depth=3, stem="light"):
+        super().__init__()
+        # "full": Newell's stem (first residual at input/2); "light": pool first, every residual
+        # at the heatmap resolution (input/4), ~45 % fewer MACs.
+        first = [Residual(64, ch), nn.MaxPool2d(2)] if stem == "full" else [nn.MaxPool2d(2), Residual(64, ch)]
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False),
+            nn.BatchNorm2d(64),
+            nn.ReLU(inplace=True),
+            *first,
+            Residual(ch, ch),
+        )
+        self.stacks = stacks
+        self.hgs = nn.ModuleList([Hourglass(depth, ch) for _ in range(stacks)])
+        self.feats = nn.ModuleList([
+            nn.Sequential(Residual(ch, ch), nn.Conv2d(ch, ch, 1, bias=False), nn.BatchNorm2d(ch), nn.ReLU(inplace=True))
+            for _ in range(stacks)])
+        self.heads = nn.ModuleList([nn.Conv2d(ch, out_channels, 1) for _ in range(stacks)])
+        self.merge_f = nn.ModuleList([nn.Conv2d(ch, ch, 1) for _ in range(stacks - 1)])
+        self.merge_h = nn.ModuleList([nn.Conv2d(out_channels, ch, 1) for _ in range(stacks - 1)])
+
+    def forward(self, x, all_stacks=False):
+        x = self.stem(x)
+        outs = []
+        for i in range(self.stacks):
+            f = self.feats[i](self.hgs[i](x))
+            h = self.heads[i](f)
+            outs.append(h)
+            if i < self.stacks - 1:
+                x = x + self.merge_f[i](f) + self.merge_h[i](h)
+        return outs if all_stacks else outs[-1]
+
+
+class ExportWrapper(nn.Module):
+    """What goes into the ONNX file: normalised NCHW float32 input -> last stack's heatmaps."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x):
+        return self.net(x, all_stacks=False)
+
+
+def n_params(m):
+    return sum(p.numel() for p in m.parameters())

@@ -1,0 +1,64 @@
+"""Numerical checks of the crop mapping, the resampler and the decoder (run: python train/test_geometry.py)."""
+import os
+import sys
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import geometry as geo  # noqa: E402
+
+
+def test_resample_matches_grid_sample_and_mapping():
+    rng = np.random.default_rng(0)
+    img = rng.uniform(0, 255, size=(48, 64, 3)).astype(np.uint8)
+    for (ox, oy, side, n) in [(-7.3, 5.1, 40.0, 32), (20.25, -3.5, 60.7, 128), (0.0, 0.0, 64.0, 64)]:
+        ours = geo.resample_crop(img, ox, oy, side, n)
+        # grid_sample(align_corners=False): normalised x = (2u + 1) / W - 1 for image point u
+        us = geo.grid_centres(ox, side, n)
+        vs = geo.grid_centres(oy, side, n)
+        gx = (2 * us + 1) / img.shape[1] - 1
+        gy = (2 * vs + 1) / img.shape[0] - 1
+        grid = torch.from_numpy(np.stack(np.meshgrid(gx, gy), -1)[None]).double()
+        t = torch.from_numpy(img.astype(np.float64)).permute(2, 0, 1)[None]
+        ref = F.grid_sample(t, grid, mode="bilinear", padding_mode="zeros", align_corners=False)[0].permute(1, 2, 0).numpy()
+        assert np.abs(ours - ref).max() < 1e-3, np.abs(ours - ref).max()
+    # identity crop: o = (-0.5, -0.5), side = W -> pixel centres coincide, values exact
+    sq = img[:48, :48]
+    same = geo.resample_crop(sq, -0.5, -0.5, 48.0, 48)
+    assert np.array_equal(same, sq.astype(np.float32))
+    # a linear ramp image is reproduced exactly inside: value = u at pixel (u, v)
+    ramp = np.tile(np.arange(100, dtype=np.float32)[None, :, None], (100, 1, 3))
+    c = geo.resample_crop(ramp, 10.3, 20.0, 50.0, 20)
+    assert np.allclose(c[:, :, 0], geo.grid_centres(10.3, 50.0, 20)[None, :], atol=1e-4)
+
+
+def test_heatmap_mapping_roundtrip():
+    ox, oy, side, m = 101.7, 55.2, 143.75, 32
+    u = np.array([ox + 0.5 * side / m, ox + side - 0.5 * side / m, 200.0])
+    h = geo.image_to_grid(u, ox, side, m)
+    assert np.allclose(h[:2], [0, m - 1])
+    assert np.allclose(geo.grid_to_image(h, ox, side, m), u)
+    # cell centre via input pixels: cell i centre = input pixel (i + 0.5) * N / M - 0.5
+    n = 128
+    i = np.arange(m)
+    via_input = geo.grid_to_image((i + 0.5) * n / m - 0.5, ox, side, n)
+    assert np.allclose(via_input, geo.grid_to_image(i, ox, side, m))
+
+
+def test_decode_subpixel():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        p = rng.uniform(2, 29, size=(1, 2))
+        hm = geo.gaussian_targets(p, 32, 1.25) * 0.8
+        pos, peak = geo.decode_heatmaps(hm)
+        assert np.abs(pos[0] - p[0]).max() < 1e-3, (pos, p)
+        assert 0.5 < peak[0] <= 0.8 + 1e-6
+
+
+if __name__ == "__main__":
+    test_resample_matches_grid_sample_and_mapping()
+    test_heatmap_mapping_roundtrip()
+    test_decode_subpixel()
+    print("geometry tests passed")

@@ -1,0 +1,371 @@
+"""Train the keypoint heatmap network on a BOP-format split (CPU), checkpointed and resumable.
+
+  python train/train.py --data /tmp/testbed --out train/runs/NAME [--epochs E] [--resume]
+
+Every batch draws its augmentation from an RNG seeded by (seed, epoch, step) and every epoch's
+order from (seed, epoch), so `--resume` continues exactly: model, optimiser, scheduler and
+position (epoch, step) come from OUT/last.pt. Checkpoints every --ckpt-minutes and at each epoch
+end (and on SIGTERM/SIGINT). After the last epoch it exports the best checkpoint (val PCK@5)
+with export.py unless --no-export.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import data as D  # noqa: E402
+import geometry as geo  # noqa: E402
+from model import HourglassNet, n_params  # noqa: E402
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default="/tmp/testbed")
+    ap.add_argument("--split", default="train")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--samples-per-epoch", type=int, default=0, help="0 = every training instance")
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--weight-decay", type=float, default=1e-4)
+    ap.add_argument("--warmup-steps", type=int, default=200)
+    ap.add_argument("--input-size", type=int, default=128)
+    ap.add_argument("--heatmap-size", type=int, default=32)
+    ap.add_argument("--sigma", type=float, default=1.25, help="target Gaussian, heatmap cells")
+    ap.add_argument("--channels", type=int, default=128)
+    ap.add_argument("--stacks", type=int, default=2)
+    ap.add_argument("--min-visib", type=float, default=0.05)
+    ap.add_argument("--val-frac", type=float, default=0.1)
+    ap.add_argument("--val-max", type=int, default=800, help="val instances used per epoch")
+    ap.add_argument("--threads", default="auto",
+                    help="torch threads: 1, 2 or auto (every 250 steps time 4 steps with 1 and 4 with 2 "
+                         "threads and keep the faster: with other jobs on the 2 cores, 1 thread is faster)")
+    ap.add_argument("--workers", type=int, default=1, help="data loader processes (0 = in the main process)")
+    ap.add_argument("--stem", default="light", choices=["light", "full"])
+    ap.add_argument("--no-bf16", action="store_true")
+    ap.add_argument("--ckpt-minutes", type=float, default=5.0)
+    ap.add_argument("--log-every", type=int, default=20)
+    ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps in total (smoke tests)")
+    ap.add_argument("--no-export", action="store_true")
+    ap.add_argument("--onnx", default="models/keypoints.onnx")
+    ap.add_argument("--card", default="models/keypoints.yaml")
+    ap.add_argument("--synth-command", default="", help="the command that made the data, for the card")
+    return ap.parse_args(argv)
+
+
+def lr_lambda_factory(warmup, total):
+    def f(step):
+        if step < warmup:
+            return (step + 1) / warmup
+        p = min(1.0, (step - warmup) / max(1, total - warmup))
+        return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p))
+    return f
+
+
+def masked_mse(pred, target, mask):
+    """MSE over the channels of each crop's object only (mask B x C)."""
+    err = (pred - target) ** 2
+    err = err.mean(dim=(2, 3)) * mask
+    return err.sum() / mask.sum().clamp(min=1)
+
+
+class Validator:
+    """PCK@5 px / mean px error in image pixels and confidence by keypoint visibility, on
+    held-out instances, with the clean GT box and with a fixed-seed detector-noise box."""
+
+    def __init__(self, maker, val, args):
+        self.maker = maker
+        rng = np.random.default_rng([args.seed, 11])
+        if len(val) > args.val_max:
+            val = [val[i] for i in sorted(rng.choice(len(val), args.val_max, replace=False))]
+        self.val = val
+        self.items = []
+        for inst in val:
+            o = maker.objects[inst.obj_id]
+            uv, z = maker.keypoints_uv(inst)
+            vis = D.keypoint_visibility(inst, uv, z, o.diameter)
+            self.items.append((inst, uv, vis))
+        self.noisy_boxes = [maker.crop_box(inst, np.random.default_rng([args.seed, 13, n]))
+                            for n, inst in enumerate(val)]
+        self.batch = args.batch
+
+    @torch.no_grad()
+    def run(self, net, use_bf16):
+        net.eval()
+        res = {}
+        for mode in ("gt_box", "noisy_box"):
+            errs, confs, viss, occl = [], [], [], []
+            for b0 in range(0, len(self.items), self.batch):
+                chunk = self.items[b0:b0 + self.batch]
+                xs, crops = [], []
+                for n, (inst, uv, vis) in enumerate(chunk):
+                    if mode == "gt_box":
+                        box = self.maker.crop_box(inst, None)
+                    else:
+                        box = self.noisy_boxes[b0 + n]
+                    img = self.maker.cache.get(inst.rgb_path)
+                    xs.append(D.normalise(geo.resample_crop(img, *box, self.maker.N)))
+                    crops.append(box)
+                x = torch.from_numpy(np.stack(xs)).contiguous(memory_format=torch.channels_last)
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+                    hm = net(x)
+                hm = hm.float().numpy()
+                for n, (inst, uv, vis) in enumerate(chunk):
+                    o = self.maker.objects[inst.obj_id]
+                    h = hm[n, o.channel_start:o.channel_start + o.channel_count]
+                    pos, peak = geo.decode_heatmaps(h)
+                    ox, oy, side = crops[n]
+                    pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
+                    pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
+                    e = np.hypot(pu - uv[:, 0], pv - uv[:, 1])
+                    errs.append(e)
+                    confs.append(peak)
+                    viss.append(vis)
+                    occl.append(np.full(len(e), 1.0 - inst.visib_fract))
+            e, c, v, oc = (np.concatenate(a) for a in (errs, confs, viss, occl))
+            r = {
+                "pck5": float((e <= 5).mean()),
+                "pck5_visible": float((e[v] <= 5).mean()) if v.any() else None,
+                "pck5_occluded": float((e[~v] <= 5).mean()) if (~v).any() else None,
+                "mean_px": float(e.mean()),
+                "median_px": float(np.median(e)),
+                "mean_px_visible": float(e[v].mean()) if v.any() else None,
+                "conf_visible": float(c[v].mean()) if v.any() else None,
+                "conf_occluded": float(c[~v].mean()) if (~v).any() else None,
+                "n_keypoints": int(len(e)),
+                "n_visible": int(v.sum()),
+                "pck5_by_occlusion": {},
+            }
+            for lo in (0.0, 0.2, 0.4, 0.6, 0.8):
+                sel = (oc >= lo) & (oc < lo + 0.2 + (1e-9 if lo == 0.8 else 0))
+                if sel.any():
+                    r["pck5_by_occlusion"][f"{int(lo*100)}-{int(lo*100)+20}"] = float((e[sel] <= 5).mean())
+            res[mode] = r
+        res["n_instances"] = len(self.items)
+        net.train()
+        return res
+
+
+class EpochBatches(torch.utils.data.Dataset):
+    """Batch k of an epoch from step `start` on; its RNG is seeded by (seed, epoch, step)."""
+
+    def __init__(self, maker, train, order, seed, epoch, start, steps, batch):
+        self.maker, self.train, self.order = maker, train, order
+        self.seed, self.epoch, self.start, self.steps, self.batch = seed, epoch, start, steps, batch
+
+    def __len__(self):
+        return self.steps - self.start
+
+    def __getitem__(self, k):
+        step = self.start + k
+        rng = np.random.default_rng([self.seed, self.epoch, step, 1])
+        insts = [self.train[i] for i in self.order[step * self.batch:(step + 1) * self.batch]]
+        x, g, chan = self.maker.batch_compact(insts, rng, augment=True)
+        return step, torch.from_numpy(x), torch.from_numpy(g), torch.from_numpy(chan)
+
+
+def _worker_init(_):
+    torch.set_num_threads(1)
+
+
+class ThreadTuner:
+    """Every `period` steps, time `probe` steps with 1 and with 2 threads; keep the faster."""
+
+    def __init__(self, enabled, period=250, probe=4):
+        self.enabled, self.period, self.probe = enabled, period, probe
+        self.current = torch.get_num_threads()
+        self.times = {1: [], 2: []}
+        self.log = []
+
+    def before(self, gstep):
+        if not self.enabled:
+            return
+        ph = gstep % self.period
+        if ph < 2 * self.probe:
+            want = 1 if ph < self.probe else 2
+            if torch.get_num_threads() != want:
+                torch.set_num_threads(want)
+        elif ph == 2 * self.probe:
+            t1 = np.median(self.times[1][1:]) if len(self.times[1]) > 1 else np.inf
+            t2 = np.median(self.times[2][1:]) if len(self.times[2]) > 1 else np.inf
+            self.current = 1 if t1 <= t2 else 2
+            self.log.append((gstep, float(t1), float(t2), self.current))
+            print(f"threads: 1 -> {t1:.2f} s/step, 2 -> {t2:.2f} s/step; using {self.current}", flush=True)
+            self.times = {1: [], 2: []}
+            torch.set_num_threads(self.current)
+
+    def after(self, gstep, dt):
+        if self.enabled and gstep % self.period < 2 * self.probe:
+            self.times[torch.get_num_threads()].append(dt)
+
+
+def save_ckpt(path, state):
+    tmp = path + ".tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    threads = 2 if args.threads == "auto" else int(args.threads)
+    torch.set_num_threads(threads)
+    torch.manual_seed(args.seed)
+    os.makedirs(args.out, exist_ok=True)
+    use_bf16 = not args.no_bf16
+
+    objects, C, obj_src = D.load_objects(args.data)
+    insts, skipped = D.index_split(args.data, args.split, {o.id for o in objects}, args.min_visib)
+    train, val, how = D.split_train_val(insts, args.val_frac, args.seed)
+    print(f"data {args.data}/{args.split}: {len(insts)} instances ({len(train)} train, {len(val)} val = {how}); "
+          f"skipped {skipped}; objects from {obj_src}; {C} channels", flush=True)
+    if not train:
+        sys.exit("no training instances")
+    maker = D.CropMaker(objects, C, args.input_size, args.heatmap_size, args.sigma)
+    net = HourglassNet(C, stacks=args.stacks, ch=args.channels, stem=args.stem)
+    print(f"model: {n_params(net)/1e6:.3f} M parameters", flush=True)
+    net = net.to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    per_epoch = len(train) if args.samples_per_epoch <= 0 else min(args.samples_per_epoch, len(train))
+    steps_per_epoch = max(1, per_epoch // args.batch)
+    total_steps = steps_per_epoch * args.epochs
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda_factory(args.warmup_steps, total_steps))
+    epoch, step, gstep = 0, 0, 0
+    history, best = [], {"pck5": -1.0, "epoch": -1}
+    last_path = os.path.join(args.out, "last.pt")
+    if args.resume:
+        ck = torch.load(last_path, weights_only=False)
+        net.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        torch.set_rng_state(ck["torch_rng"])
+        epoch, step, gstep = ck["epoch"], ck["step"], ck["global_step"]
+        history, best = ck["history"], ck["best"]
+        if ck["args"]["epochs"] != args.epochs or ck["steps_per_epoch"] != steps_per_epoch:
+            print(f"warning: resuming with a different schedule ({ck['args']['epochs']} epochs x "
+                  f"{ck['steps_per_epoch']} steps before)", flush=True)
+        print(f"resumed from {last_path}: epoch {epoch} step {step} (global {gstep})", flush=True)
+    config = {"args": vars(args), "objects_source": obj_src, "n_instances": len(insts), "n_train": len(train),
+              "n_val": len(val), "val_split": how, "skipped": skipped, "steps_per_epoch": steps_per_epoch,
+              "channels": C, "params": n_params(net), "torch": str(torch.__version__)}
+    json.dump(config, open(os.path.join(args.out, "config.json"), "w"), indent=1)
+    validator = Validator(maker, val, args) if val else None
+
+    def state():
+        return {"model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                "torch_rng": torch.get_rng_state(), "epoch": epoch, "step": step, "global_step": gstep,
+                "history": history, "best": best, "args": vars(args), "steps_per_epoch": steps_per_epoch,
+                "channels": C, "config": config}
+
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+    metrics_f = open(os.path.join(args.out, "metrics.jsonl"), "a")
+    net.train()
+    tuner = ThreadTuner(args.threads == "auto")
+    last_ckpt = time.time()
+    t_log, n_log, loss_acc = time.time(), 0, 0.0
+    while epoch < args.epochs:
+        order = D.epoch_order(train, args.seed, epoch)[:steps_per_epoch * args.batch]
+        t_epoch = time.time()
+        ds = EpochBatches(maker, train, order, args.seed, epoch, step, steps_per_epoch, args.batch)
+        loader = torch.utils.data.DataLoader(ds, batch_size=None, shuffle=False, num_workers=args.workers,
+                                             worker_init_fn=_worker_init if args.workers else None,
+                                             prefetch_factor=3 if args.workers else None)
+        for bstep, x, g, chan in loader:
+            assert bstep == step, (bstep, step)
+            t_step = time.time()
+            tuner.before(gstep)
+            y, mask = D.expand_targets(g, chan, C)
+            x = x.contiguous(memory_format=torch.channels_last)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+                outs = net(x, all_stacks=True)
+            loss = sum(masked_mse(o.float(), y, mask) for o in outs)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            tuner.after(gstep, time.time() - t_step)
+            step += 1
+            gstep += 1
+            loss_acc += float(outs[-1].detach().float().sub(y).pow(2).mean(dim=(2, 3)).mul(mask).sum() / mask.sum())
+            n_log += 1
+            if gstep % args.log_every == 0:
+                dt = time.time() - t_log
+                ips = n_log * args.batch / dt
+                rec = {"t": time.time(), "epoch": epoch, "step": step, "global_step": gstep,
+                       "loss_last_stack": loss_acc / n_log, "lr": sched.get_last_lr()[0], "images_per_s": ips}
+                metrics_f.write(json.dumps(rec) + "\n")
+                metrics_f.flush()
+                eta = (total_steps - gstep) * args.batch / max(ips, 1e-6) / 60
+                print(f"epoch {epoch} step {step}/{steps_per_epoch} loss {loss_acc / n_log:.3e} "
+                      f"lr {rec['lr']:.2e} {ips:.1f} img/s  ETA {eta:.1f} min", flush=True)
+                t_log, n_log, loss_acc = time.time(), 0, 0.0
+            if time.time() - last_ckpt > args.ckpt_minutes * 60 or stop["flag"]:
+                save_ckpt(last_path, state())
+                last_ckpt = time.time()
+                print(f"checkpoint {last_path} (epoch {epoch} step {step})", flush=True)
+            if stop["flag"]:
+                print("stopped by signal; resume with --resume", flush=True)
+                del loader
+                return
+            if args.max_steps and gstep >= args.max_steps:
+                save_ckpt(last_path, state())
+                print(f"max steps reached; checkpoint {last_path}", flush=True)
+                return
+        del loader
+        train_s = time.time() - t_epoch
+        rec = {"epoch": epoch, "epoch_train_s": train_s, "global_step": gstep, "threads_log": tuner.log}
+        tuner.log = []
+        if validator is not None:
+            t0 = time.time()
+            rec["val"] = validator.run(net, use_bf16)
+            rec["val_s"] = time.time() - t0
+            g = rec["val"]["gt_box"]
+            nb = rec["val"]["noisy_box"]
+            print(f"VAL epoch {epoch}: gt-box PCK@5 {g['pck5']:.3f} (vis {g['pck5_visible']}, occ {g['pck5_occluded']}) "
+                  f"mean {g['mean_px']:.2f} px median {g['median_px']:.2f} px conf vis {g['conf_visible']} occ {g['conf_occluded']} | "
+                  f"noisy-box PCK@5 {nb['pck5']:.3f} mean {nb['mean_px']:.2f} px | by occlusion {g['pck5_by_occlusion']} "
+                  f"({rec['val_s']:.0f} s)", flush=True)
+        history.append(rec)
+        metrics_f.write(json.dumps(rec) + "\n")
+        metrics_f.flush()
+        epoch += 1
+        step = 0
+        score = rec["val"]["gt_box"]["pck5"] if validator is not None else float(epoch)
+        if score >= best["pck5"]:
+            best = {"pck5": score, "epoch": epoch - 1}
+            save_ckpt(os.path.join(args.out, "best.pt"), state())
+        save_ckpt(last_path, state())
+        last_ckpt = time.time()
+        print(f"epoch {epoch - 1} done in {train_s/60:.1f} min; checkpoint {last_path}; best epoch {best['epoch']}", flush=True)
+    print("training finished", flush=True)
+    if not args.no_export:
+        here = os.path.dirname(os.path.abspath(__file__))
+        cmd = [sys.executable, os.path.join(here, "export.py"), "--run", args.out, "--onnx", args.onnx,
+               "--card", args.card]
+        if args.synth_command:
+            cmd += ["--synth-command", args.synth_command]
+        print("export:", " ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True)
+
+
+if __name__ == "__main__":
+    main()
