@@ -5,6 +5,7 @@
   python train/reference_heatmaps.py --image rgb/000000.png --box 210 140 80 95 --obj-id 4 --out DIR
   # from a dataset instance (box = GT bbox_visib):
   python train/reference_heatmaps.py --dataset /tmp/testbed --split test --scene 0 --im 0 --inst 1 --out DIR
+  # without --scene/--im/--inst: the first instance with 0.5 <= visib_fract < 0.95 and a box >= 40 px
 
 With --cut, the image is first cut to the crop square plus --cut-margin px (clipped to the image)
 and saved as DIR/source.png, the box translated into it; everything else is then computed on
@@ -39,6 +40,20 @@ def normalise(crop, mean, std):
     return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
 
 
+def pick_instance(root, split, obj_ids, lo=0.5, hi=0.95):
+    """First instance (scene, image, inst order) of a known object with lo <= visib_fract < hi
+    and a box of at least 40 px: partly occluded, clearly visible."""
+    base = os.path.join(root, split)
+    for sc in sorted(d for d in os.listdir(base) if d.isdigit()):
+        gt = json.load(open(os.path.join(base, sc, "scene_gt.json")))
+        info = json.load(open(os.path.join(base, sc, "scene_gt_info.json")))
+        for im in sorted(gt, key=int):
+            for k, (g, gi) in enumerate(zip(gt[im], info[im])):
+                if int(g["obj_id"]) in obj_ids and lo <= gi["visib_fract"] < hi and max(gi["bbox_visib"][2:]) >= 40:
+                    return int(sc), int(im), k
+    raise SystemExit(f"no instance with {lo} <= visib_fract < {hi} in {base}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="models/keypoints.onnx")
@@ -63,6 +78,8 @@ def main(argv=None):
     M = card["output"]["height"]
     assert card["crop"]["factor"] == geo.CROP_FACTOR
     source = {}
+    if args.dataset and args.scene is None:
+        args.scene, args.im, args.inst = pick_instance(args.dataset, args.split, {int(o["id"]) for o in card["objects"]})
     if args.dataset:
         sdir = os.path.join(args.dataset, args.split, f"{args.scene:06d}")
         gt = json.load(open(os.path.join(sdir, "scene_gt.json")))[str(args.im)][args.inst]
