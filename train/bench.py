@@ -26,7 +26,7 @@ for s in range(a.steps + 1):
     x = torch.from_numpy(x).contiguous(memory_format=torch.channels_last)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=not a.no_bf16):
         outs = net(x, all_stacks=True)
-    loss = sum(masked_mse(o.float(), torch.from_numpy(y), torch.from_numpy(m)) for o in outs)
+    loss = sum(masked_mse(o.float(), y, m) for o in outs)
     opt.zero_grad(); loss.backward(); opt.step()
     t2, c2 = time.time(), time.process_time()
     print(f"step {s}: data {t1-t0:.2f}s wall {c1-c0:.2f}s cpu | net {t2-t1:.2f}s wall {c2-c1:.2f}s cpu | "

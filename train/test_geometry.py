@@ -57,8 +57,24 @@ def test_decode_subpixel():
         assert 0.5 < peak[0] <= 0.8 + 1e-6
 
 
+def test_target_decode_roundtrip_in_image_px():
+    """Image keypoint -> heatmap target -> decode -> image point, through a detector-noise crop."""
+    import data as D
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        box = [rng.uniform(0, 500), rng.uniform(0, 350), rng.uniform(20, 200), rng.uniform(20, 200)]
+        cx, cy, w, h = D.jitter_box(box, rng)
+        ox, oy, side = geo.crop_square(cx, cy, w, h)
+        uv = np.stack([rng.uniform(ox + 0.1 * side, ox + 0.9 * side, 5), rng.uniform(oy + 0.1 * side, oy + 0.9 * side, 5)], 1)
+        hxy = np.stack([geo.image_to_grid(uv[:, 0], ox, side, 32), geo.image_to_grid(uv[:, 1], oy, side, 32)], 1)
+        pos, _ = geo.decode_heatmaps(geo.gaussian_targets(hxy, 32, 1.25))
+        back = np.stack([geo.grid_to_image(pos[:, 0], ox, side, 32), geo.grid_to_image(pos[:, 1], oy, side, 32)], 1)
+        assert np.abs(back - uv).max() < 1e-3 * side / 32 + 1e-6, np.abs(back - uv).max()
+
+
 if __name__ == "__main__":
     test_resample_matches_grid_sample_and_mapping()
     test_heatmap_mapping_roundtrip()
     test_decode_subpixel()
+    test_target_decode_roundtrip_in_image_px()
     print("geometry tests passed")

@@ -188,6 +188,7 @@ class ThreadTuner:
     def __init__(self, enabled, period=250, probe=4):
         self.enabled, self.period, self.probe = enabled, period, probe
         self.current = torch.get_num_threads()
+        self.every = 1
         self.times = {1: [], 2: []}
         self.log = []
 
@@ -195,6 +196,10 @@ class ThreadTuner:
         if not self.enabled:
             return
         ph = gstep % self.period
+        if (gstep // self.period) % self.every and ph < 2 * self.probe + 1:
+            if torch.get_num_threads() != self.current:
+                torch.set_num_threads(self.current)
+            return
         if ph < 2 * self.probe:
             want = 1 if ph < self.probe else 2
             if torch.get_num_threads() != want:
@@ -203,13 +208,15 @@ class ThreadTuner:
             t1 = np.median(self.times[1][1:]) if len(self.times[1]) > 1 else np.inf
             t2 = np.median(self.times[2][1:]) if len(self.times[2]) > 1 else np.inf
             self.current = 1 if t1 <= t2 else 2
+            # a clear loss for 2 threads (others on the cores): probe less often (up to 4x)
+            self.every = min(self.every * 2, 4) if t2 > 1.5 * t1 else 1
             self.log.append((gstep, float(t1), float(t2), self.current))
             print(f"threads: 1 -> {t1:.2f} s/step, 2 -> {t2:.2f} s/step; using {self.current}", flush=True)
             self.times = {1: [], 2: []}
             torch.set_num_threads(self.current)
 
     def after(self, gstep, dt):
-        if self.enabled and gstep % self.period < 2 * self.probe:
+        if self.enabled and gstep % self.period < 2 * self.probe and not (gstep // self.period) % self.every:
             self.times[torch.get_num_threads()].append(dt)
 
 
