@@ -14,9 +14,13 @@ EPOCHS=${EPOCHS:-12}
 SPE=${SPE:-0}
 mkdir -p train/logs "$RUN"
 LOG=train/logs/$(basename "$RUN").log
+export LOG
 # With other jobs on the 2 cores, OpenMP threads that spin while waiting for a descheduled
 # sibling cost a 2-5x slowdown; passive waiting avoids it (train.py also picks 1 or 2 threads).
 export OMP_WAIT_POLICY=PASSIVE
-nohup nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$EPOCHS" \
-  --samples-per-epoch "$SPE" --synth-command "${SYNTH_CMD:-}" ${EXTRA:-} "$@" >> "$LOG" 2>&1 &
+# Training, then (if it finished all epochs) export + card + Rust fixture via finish.sh.
+export RUN DATA PY SYNTH_CMD EXTRA
+nohup bash -c 'nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$0" \
+    --samples-per-epoch "$1" --no-export ${EXTRA:-} "${@:2}" \
+  && grep -q "^training finished" "$LOG" && train/finish.sh' "$EPOCHS" "$SPE" "$@" >> "$LOG" 2>&1 &
 echo "pid $! log $LOG run $RUN"
