@@ -12,7 +12,7 @@ SPLIT=${FIXTURE_SPLIT:-test}
 [ -d "$DATA/$SPLIT" ] || SPLIT=train
 export OMP_WAIT_POLICY=PASSIVE
 nice -n 5 "$PY" train/export.py --run "$RUN" --ckpt "${CKPT:-best}" --onnx models/keypoints.onnx \
-  --card models/keypoints.yaml ${SYNTH_CMD:+--synth-command "$SYNTH_CMD"}
+  --card models/keypoints.yaml ${SYNTH_CMD:+--synth-command "$SYNTH_CMD"} ${DATA_NOTE:+--data-note "$DATA_NOTE"}
 rm -rf tests/fixtures/keypoints
 nice -n 5 "$PY" train/reference_heatmaps.py --model models/keypoints.onnx --card models/keypoints.yaml \
   --dataset "$DATA" --split "$SPLIT" --cut --out tests/fixtures/keypoints

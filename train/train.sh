@@ -19,7 +19,7 @@ export LOG
 # sibling cost a 2-5x slowdown; passive waiting avoids it (train.py also picks 1 or 2 threads).
 export OMP_WAIT_POLICY=PASSIVE
 # Training, then (if it finished all epochs) export + card + Rust fixture via finish.sh.
-export RUN DATA PY SYNTH_CMD EXTRA
+export RUN DATA PY SYNTH_CMD EXTRA DATA_NOTE
 nohup bash -c 'nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$0" \
     --samples-per-epoch "$1" --no-export ${EXTRA:-} "${@:2}" \
   && grep -q "^training finished" "$LOG" && train/finish.sh' "$EPOCHS" "$SPE" "$@" >> "$LOG" 2>&1 &
