@@ -41,7 +41,7 @@ FlowDumper.add_representer(list, _repr_list)
 def load_net(ckpt_path):
     ck = torch.load(ckpt_path, weights_only=False, map_location="cpu")
     a = ck["args"]
-    net = HourglassNet(ck["channels"], stacks=a["stacks"], ch=a["channels"])
+    net = HourglassNet(ck["channels"], stacks=a["stacks"], ch=a["channels"], stem=a.get("stem", "light"))
     net.load_state_dict(ck["model"])
     net.eval()
     return net, ck
@@ -125,7 +125,7 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
         "format": "metapose-keypoint-card/1",
         "model": os.path.basename(onnx_path),
         "onnx_sha256": sha,
-        "architecture": f"stacked hourglass lite: {a['stacks']} stacks, {a['channels']} channels, bottleneck "
+        "architecture": f"stacked hourglass lite: {a['stacks']} stack(s), {a['channels']} channels, {a.get('stem', 'light')} stem, bottleneck "
                         f"residuals, depth-3 hourglass at {M}x{M}; {cfg['params']} parameters; the ONNX "
                         "graph outputs the last stack",
         "input": {
@@ -161,7 +161,8 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
             "crops_seen": ck["global_step"] * a["batch"],
             "checkpoint_epoch": best_ep,
             "optimiser": f"AdamW lr {a['lr']} wd {a['weight_decay']}, warmup {a['warmup_steps']} steps, cosine",
-            "loss": "MSE on the channels of the crop's object only, summed over both stacks",
+            "loss": (f"MSE on the channels of the crop's object only, pixels with target > 0.1 weighted "
+                     f"1 + {a.get('fg_weight', 0.0)}, summed over the {a['stacks']} stack(s)"),
             "precision": "bf16 autocast, channels_last" if not a["no_bf16"] else "fp32",
             "augmentation": "detector-like box noise on bbox_visib (centre N(0, 0.07 size), size x exp(N(0, 0.08)) "
                             "clipped +-15 %, +-5 % per axis; 10 % worse: 0.2 size, +-35 %), occluder patches "

@@ -48,6 +48,8 @@ def parse_args(argv=None):
     ap.add_argument("--sigma", type=float, default=1.25, help="target Gaussian, heatmap cells")
     ap.add_argument("--channels", type=int, default=128)
     ap.add_argument("--stacks", type=int, default=2)
+    ap.add_argument("--fg-weight", type=float, default=10.0,
+                    help="extra loss weight of target pixels > 0.1 (0 = plain MSE)")
     ap.add_argument("--min-visib", type=float, default=0.05)
     ap.add_argument("--val-frac", type=float, default=0.1)
     ap.add_argument("--val-max", type=int, default=800, help="val instances used per epoch")
@@ -76,9 +78,12 @@ def lr_lambda_factory(warmup, total):
     return f
 
 
-def masked_mse(pred, target, mask):
-    """MSE over the channels of each crop's object only (mask B x C)."""
+def masked_mse(pred, target, mask, fg_weight=0.0):
+    """MSE over the channels of each crop's object only (mask B x C); pixels where the target
+    exceeds 0.1 weigh 1 + fg_weight (gets the network off the all-zero plateau far sooner)."""
     err = (pred - target) ** 2
+    if fg_weight:
+        err = err * (1.0 + fg_weight * (target > 0.1).to(err.dtype))
     err = err.mean(dim=(2, 3)) * mask
     return err.sum() / mask.sum().clamp(min=1)
 
@@ -304,7 +309,7 @@ def main(argv=None):
             x = x.contiguous(memory_format=torch.channels_last)
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
                 outs = net(x, all_stacks=True)
-            loss = sum(masked_mse(o.float(), y, mask) for o in outs)
+            loss = sum(masked_mse(o.float(), y, mask, args.fg_weight) for o in outs)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
