@@ -5,7 +5,8 @@
   python train/reference_heatmaps.py --image rgb/000000.png --box 210 140 80 95 --obj-id 4 --out DIR
   # from a dataset instance (box = GT bbox_visib):
   python train/reference_heatmaps.py --dataset /tmp/testbed --split test --scene 0 --im 0 --inst 1 --out DIR
-  # without --scene/--im/--inst: the first instance with 0.5 <= visib_fract < 0.95 and a box >= 40 px
+  # without --scene/--im/--inst: an instance with 0.5 <= visib_fract < 0.95, a box >= 40 px, and
+  # preferably a crop running past the image edge (see pick_instance)
 
 With --cut, the image is first cut to the crop square plus --cut-margin px (clipped to the image)
 and saved as DIR/source.png, the box translated into it; everything else is then computed on
@@ -40,17 +41,26 @@ def normalise(crop, mean, std):
     return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32)
 
 
-def pick_instance(root, split, obj_ids, lo=0.5, hi=0.95):
-    """First instance (scene, image, inst order) of a known object with lo <= visib_fract < hi
-    and a box of at least 40 px: partly occluded, clearly visible."""
+def pick_instance(root, split, obj_ids, lo=0.5, hi=0.95, size_wh=(640, 480), max_scenes=10):
+    """An instance of a known object with lo <= visib_fract < hi and a box of at least 40 px
+    (partly occluded, clearly visible), preferring one whose crop square runs past the image
+    edge (so that the fixture exercises the zero border): the first such in (scene, image,
+    inst) order within the first max_scenes scenes, else the first without that."""
     base = os.path.join(root, split)
-    for sc in sorted(d for d in os.listdir(base) if d.isdigit()):
+    fallback = None
+    for sc in sorted(d for d in os.listdir(base) if d.isdigit())[:max_scenes]:
         gt = json.load(open(os.path.join(base, sc, "scene_gt.json")))
         info = json.load(open(os.path.join(base, sc, "scene_gt_info.json")))
         for im in sorted(gt, key=int):
             for k, (g, gi) in enumerate(zip(gt[im], info[im])):
-                if int(g["obj_id"]) in obj_ids and lo <= gi["visib_fract"] < hi and max(gi["bbox_visib"][2:]) >= 40:
-                    return int(sc), int(im), k
+                bb = gi["bbox_visib"]
+                if int(g["obj_id"]) in obj_ids and lo <= gi["visib_fract"] < hi and max(bb[2:]) >= 40:
+                    ox, oy, side = geo.crop_square(*geo.box_center_size(bb))
+                    if ox < -0.5 or oy < -0.5 or ox + side > size_wh[0] - 0.5 or oy + side > size_wh[1] - 0.5:
+                        return int(sc), int(im), k
+                    fallback = fallback or (int(sc), int(im), k)
+    if fallback:
+        return fallback
     raise SystemExit(f"no instance with {lo} <= visib_fract < {hi} in {base}")
 
 
