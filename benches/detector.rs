@@ -2,7 +2,7 @@
 //!
 //! `cargo bench --bench detector` times the render-free features (d_rel, d_repr, u) and the
 //! logistic detector for objects with 8 and 11 keypoints (median over 200 000 calls in rounds),
-//! and, when `models/keypoints.yaml` and its ONNX model are present, the network per crop at
+//! and, when `models/keypoints.yaml` (or the card in `$METAPOSE_CARD`) and its ONNX model are present, the network per crop at
 //! batch 8 (2 threads) on the same machine in the same run, and prints the ratio.
 
 use std::hint::black_box;
@@ -98,7 +98,10 @@ fn bench_object(k: usize) -> f64 {
 #[cfg(feature = "onnx")]
 fn network_per_crop_us() -> Option<f64> {
     use metapose::keypoints::KeypointNetwork;
-    let card = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/keypoints.yaml");
+    let card = std::env::var_os("METAPOSE_CARD").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/keypoints.yaml"),
+        std::path::PathBuf::from,
+    );
     let mut net = match KeypointNetwork::load(&card, 2) {
         Ok(n) => n,
         Err(e) => {

@@ -1,7 +1,7 @@
 //! The keypoint network per crop, Rust (crop + ort inference + decode) beside Python
 //! onnxruntime (inference alone) on the same model, 2 threads each, in one run.
 //!
-//! `cargo bench --bench keypoints` loads `models/keypoints.yaml`, times `KeypointNetwork::predict`
+//! `cargo bench --bench keypoints` loads `models/keypoints.yaml` (or `$METAPOSE_CARD`), times `KeypointNetwork::predict`
 //! on a 640×480 image with 1 and 8 boxes (median of 30 runs), then asks the Python peer
 //! (`tests/interop/onnx_peer.py bench`) for onnxruntime's median at the same batch sizes.
 
@@ -42,9 +42,12 @@ fn python_ms(model: &Path, batch: usize) -> f64 {
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let card = root.join("models/keypoints.yaml");
+    let card = std::env::var_os("METAPOSE_CARD").map_or_else(
+        || root.join("models/keypoints.yaml"),
+        std::path::PathBuf::from,
+    );
     let mut net = KeypointNetwork::load(&card, 2).expect("models/keypoints.yaml loads");
-    let model = root.join("models").join(&net.card().model);
+    let model = card.parent().unwrap_or(root).join(&net.card().model);
     let (w, h) = (640usize, 480usize);
     let data: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 251) as u8).collect();
     let image = RgbView {
