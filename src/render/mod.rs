@@ -911,22 +911,8 @@ impl Renderer {
                 max: self.max_side,
             });
         }
-        let tex = |label, format, extra| {
-            self.device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size: wgpu::Extent3d {
-                    width,
-                    height,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | extra,
-                view_formats: &[],
-            })
-        };
+        let tex =
+            |label, format, extra| render_target(&self.device, label, width, height, format, extra);
         let src = wgpu::TextureUsages::COPY_SRC;
         let color = tex("colour", COLOR_FORMAT, src);
         let depth_mm = tex("depth mm", DEPTH_MM_FORMAT, src);
@@ -966,22 +952,8 @@ impl Renderer {
         let (old_w, old_h) = self.atlas.as_ref().map_or((0, 0), |a| (a.width, a.height));
         let width = width.max(old_w).min(self.max_side);
         let height = align_up(height.max(old_h) as u64, 64).min(self.max_side as u64) as u32;
-        let tex = |label, format, extra| {
-            self.device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size: wgpu::Extent3d {
-                    width,
-                    height,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | extra,
-                view_formats: &[],
-            })
-        };
+        let tex =
+            |label, format, extra| render_target(&self.device, label, width, height, format, extra);
         let depth_mm = tex(
             "silhouette depth mm",
             DEPTH_MM_FORMAT,
@@ -1508,4 +1480,29 @@ fn window(
         width: (x1 - x0) as u32,
         height: (y1 - y0) as u32,
     }
+}
+
+/// A `width × height` 2D render target of `format`, usable as attachment plus `extra`.
+fn render_target(
+    device: &wgpu::Device,
+    label: &str,
+    width: u32,
+    height: u32,
+    format: wgpu::TextureFormat,
+    extra: wgpu::TextureUsages,
+) -> wgpu::Texture {
+    device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage: wgpu::TextureUsages::RENDER_ATTACHMENT | extra,
+        view_formats: &[],
+    })
 }
