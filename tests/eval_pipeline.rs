@@ -44,7 +44,7 @@ fn eval_scores_every_detection_and_caches_records() {
         "--seed",
         "77",
     ]);
-    run(&[
+    let eval_args = [
         "eval",
         "--dataset",
         data.to_str().unwrap(),
@@ -56,7 +56,8 @@ fn eval_scores_every_detection_and_caches_records() {
         "1",
         "--model",
         "tests/fixtures/keypoints/tiny.yaml",
-    ]);
+    ];
+    run(&eval_args);
     let rep: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).unwrap())
             .unwrap();
@@ -111,19 +112,7 @@ fn eval_scores_every_detection_and_caches_records() {
     assert!(methods.contains(&"metapose") && methods.contains(&"max-confidence"));
     // Second run reuses the records (and gives the same report).
     let t0 = std::time::Instant::now();
-    run(&[
-        "eval",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--report",
-        report.to_str().unwrap(),
-        "--folds",
-        "2",
-        "--seed",
-        "1",
-        "--model",
-        "tests/fixtures/keypoints/tiny.yaml",
-    ]);
+    run(&eval_args);
     let again: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).unwrap())
             .unwrap();
