@@ -138,16 +138,25 @@ pub struct Pipeline {
     detectors: HashMap<String, DetectorFile>,
     config: PipelineConfig,
     features: Vec<f64>,
+    /// Each card object's keypoints (mm), converted once.
+    model_keypoints: Vec<Vec<Vector3<f64>>>,
 }
 
 impl Pipeline {
     /// A pipeline over a loaded network, without detectors (poses only).
     pub fn new(network: KeypointNetwork, config: PipelineConfig) -> Self {
+        let model_keypoints = network
+            .card()
+            .objects
+            .iter()
+            .map(|o| o.keypoints())
+            .collect();
         Self {
             network,
             detectors: HashMap::new(),
             config,
             features: Vec::new(),
+            model_keypoints,
         }
     }
 
@@ -232,7 +241,7 @@ impl Pipeline {
             let r = &mut results[i];
             r.timings.keypoints_us = share_us;
             let obj = &self.network.card().objects[req.object];
-            let model: Vec<Vector3<f64>> = obj.keypoints();
+            let model = &self.model_keypoints[req.object];
             // PnP and features work on undistorted pixels.
             let undistorted: Vec<Point2<f64>> = pred
                 .keypoints_px
@@ -264,7 +273,7 @@ impl Pipeline {
             let sol = solve_ransac(
                 &PnpProblem {
                     intrinsics: &intrinsics,
-                    object_points_mm: &model,
+                    object_points_mm: model,
                     image_points_px: &undistorted,
                     weights: Some(&weights),
                 },
@@ -285,7 +294,7 @@ impl Pipeline {
                 &FeatureInput {
                     intrinsics: &intrinsics,
                     pose: &sol.pose,
-                    model_keypoints_mm: &model,
+                    model_keypoints_mm: model,
                     keypoints_px: &undistorted,
                     confidences: &pred.confidences,
                 },
