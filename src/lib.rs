@@ -12,6 +12,7 @@
 // `!(x > 0.0)` is this crate's NaN-rejecting idiom (true for NaN, unlike `x <= 0.0`).
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod bag;
 pub mod bop;
 pub mod camera;
 pub mod detector;
@@ -20,10 +21,15 @@ pub mod features;
 pub mod geometry;
 pub mod keypoints;
 pub mod mesh;
+pub mod overlay;
 #[cfg(feature = "onnx")]
 pub mod pipeline;
 pub mod pnp;
 #[cfg(feature = "render")]
 pub mod render;
+#[cfg(feature = "onnx")]
+pub mod replay;
+pub mod ros;
 #[cfg(feature = "render")]
 pub mod synth;
+pub mod sync;

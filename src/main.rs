@@ -30,6 +30,10 @@ enum Command {
     TrainDetectors(cmd::train_detectors::Args),
     /// Render a BOP-format testbed of occluded tabletop scenes.
     Synth(cmd::synth::Args),
+    /// Bags: convert a BOP dataset to MCAP.
+    Bag(cmd::bag::Args),
+    /// Replay an MCAP bag through the pipeline; results bag and report.
+    Replay(cmd::replay::Args),
 }
 
 fn main() -> ExitCode {
@@ -47,6 +51,8 @@ fn main() -> ExitCode {
         Command::Eval(args) => cmd::eval::run(args),
         Command::TrainDetectors(args) => cmd::train_detectors::run(args),
         Command::Synth(args) => cmd::synth::run(args),
+        Command::Bag(args) => cmd::bag::run(args),
+        Command::Replay(args) => cmd::replay::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -53,6 +53,9 @@ pub enum Status {
     PnpFailed(String),
     /// Features could not be computed.
     FeatureFailed(String),
+    /// The frame's inputs could not be used (undecodable image, no camera info, no image for
+    /// these detections); the text starts with the specific reason.
+    BadInput(String),
 }
 
 impl Status {
@@ -66,6 +69,7 @@ impl Status {
             Status::TooFewKeypoints => "too_few_keypoints",
             Status::PnpFailed(_) => "pnp_failed",
             Status::FeatureFailed(_) => "feature_failed",
+            Status::BadInput(_) => "bad_input",
         }
     }
 }
@@ -96,6 +100,8 @@ pub struct ObjectResult {
     pub keypoints: Vec<(Point2<f64>, f64)>,
     /// The PnP pose (model → camera, mm), when solved.
     pub pose: Option<Pose>,
+    /// Keypoints above the confidence threshold, given to PnP.
+    pub keypoints_used: usize,
     /// Indices of the PnP inliers.
     pub inliers: Vec<usize>,
     /// Failure probability P(rotation error > τ), when scored.
@@ -203,6 +209,7 @@ impl Pipeline {
                 obj_id: card.object(&d.class_id).map(|o| o.id),
                 keypoints: Vec::new(),
                 pose: None,
+                keypoints_used: 0,
                 inliers: Vec::new(),
                 p_fail: None,
                 threshold: None,
@@ -265,7 +272,8 @@ impl Pipeline {
                     }
                 })
                 .collect();
-            if weights.iter().filter(|&&w| w > 0.0).count() < crate::pnp::MIN_POINTS {
+            r.keypoints_used = weights.iter().filter(|&&w| w > 0.0).count();
+            if r.keypoints_used < crate::pnp::MIN_POINTS {
                 r.status = Status::TooFewKeypoints;
                 continue;
             }

@@ -36,6 +36,7 @@ def parse_args(argv=None):
     ap.add_argument("--split", default="train")
     ap.add_argument("--out", required=True)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--init", default="", help="start from this checkpoint's weights (fresh optimiser and schedule)")
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--samples-per-epoch", type=int, default=0, help="0 = every training instance")
@@ -258,6 +259,12 @@ def main(argv=None):
     epoch, step, gstep = 0, 0, 0
     history, best = [], {"pck5": -1.0, "epoch": -1}
     last_path = os.path.join(args.out, "last.pt")
+    if args.init and not args.resume:
+        ck = torch.load(args.init, weights_only=False)
+        net.load_state_dict(ck["model"])
+        prior = ck.get("config", {}).get("args", {})
+        print(f"initialised from {args.init} (its run: {ck.get('global_step', '?')} steps of batch "
+              f"{prior.get('batch', '?')})", flush=True)
     if args.resume:
         ck = torch.load(last_path, weights_only=False)
         net.load_state_dict(ck["model"])

@@ -21,6 +21,7 @@
 //! convention (centre of the top-left pixel is (0, 0)).
 
 mod image_io;
+pub mod boxes;
 pub mod json;
 mod reader;
 mod types;

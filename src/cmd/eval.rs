@@ -1,18 +1,14 @@
 //! `metapose eval`: the pipeline over a BOP dataset (records cached), the paper's protocol for
 //! every method, and the report (`report.json`, `report.md`, `records.jsonl`).
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::bop::BopDataset;
-use metapose::eval::analysis::{
-    by_visibility, sample_efficiency_all, visibility_markdown, EfficiencySettings,
-};
 use metapose::eval::dataset::{run_dataset_with, BoxNoise, DatasetRun};
-use metapose::eval::plots::{plots_markdown, write_plots};
+use metapose::eval::folder::{model_keypoints, write_report_folder};
 use metapose::eval::records::{read_records, write_records, Record};
-use metapose::eval::report::{evaluate, markdown, ProtocolSettings};
+use metapose::eval::report::ProtocolSettings;
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig};
 use serde::{Deserialize, Serialize};
@@ -69,14 +65,6 @@ struct CacheKey {
     box_scale_noise: f64,
     seed: u64,
     max_images: Option<usize>,
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
 }
 
 /// Runs the evaluation.
@@ -147,56 +135,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         std::fs::write(&key_path, serde_json::to_string_pretty(&key)?)?;
         out
     };
-    let model_keypoints = card
-        .objects
-        .iter()
-        .map(|o| (o.id, (o.name.clone(), o.keypoints())))
-        .collect();
-    let mut timing: BTreeMap<String, f64> = BTreeMap::new();
-    for name in ["keypoints_per_crop", "pnp", "features", "detector"] {
-        let v: Vec<f64> = records
-            .iter()
-            .filter_map(|r| r.timing_us.get(name).copied())
-            .filter(|v| *v > 0.0)
-            .collect();
-        timing.insert(name.to_string(), median(v));
-    }
     let settings = ProtocolSettings {
         taus_deg: args.tau.clone(),
         folds: args.folds,
         seed: args.seed,
     };
-    let mut report = evaluate(
+    let (_, md) = write_report_folder(
+        &args.report,
         &format!("{} ({})", args.dataset.display(), args.split),
         &mut records,
-        &model_keypoints,
+        &model_keypoints(&card.objects),
         &settings,
-        timing,
-    );
-    report.visibility = settings
-        .taus_deg
-        .iter()
-        .map(|&t| by_visibility(&records, t))
-        .collect();
-    report.sample_efficiency = sample_efficiency_all(
-        &records,
-        &model_keypoints,
-        &settings,
-        &EfficiencySettings::default(),
-    );
-    let files = write_plots(&args.report, &records, &report, &report.sample_efficiency)?;
-    let md = format!(
-        "{}\n{}\n{}",
-        markdown(&report),
-        visibility_markdown(&report.visibility),
-        plots_markdown(&args.report, &files)
-    );
-    let json = serde_json::to_string_pretty(&report)?;
-    std::fs::write(args.report.join("report.json"), json)
-        .with_context(|| format!("writing {}", args.report.join("report.json").display()))?;
-    std::fs::write(args.report.join("report.md"), &md)
-        .with_context(|| format!("writing {}", args.report.join("report.md").display()))?;
-    write_records(&records_path, &records)?;
+    )?;
     print!("{md}");
     Ok(())
 }

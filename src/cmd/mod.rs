@@ -1,7 +1,9 @@
 //! One module per subcommand; each exposes `Args` (clap) and `run(args) -> anyhow::Result<()>`.
 
+pub mod bag;
 pub mod eval;
 pub mod metrics;
 pub mod pnp;
 pub mod synth;
 pub mod train_detectors;
+pub mod replay;

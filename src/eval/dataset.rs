@@ -6,29 +6,18 @@
 
 use std::collections::BTreeMap;
 
-use rand::{Rng, SeedableRng};
-use rand_pcg::Pcg64Mcg;
-
 use super::records::Record;
-use crate::bop::{BopDataset, BopError, BopFrame, ReadOptions};
+pub use crate::bop::boxes::BoxNoise;
+use crate::bop::boxes::simulated_boxes;
+use crate::bop::{BopDataset, BopError, BopFrame, ModelInfo, ReadOptions};
 use crate::camera::Camera;
 use crate::geometry::{
     rotation_error_deg, rotation_error_sym_deg, symmetry_transforms, translation_error_mm,
     ContinuousSymmetry, Symmetry, CONTINUOUS_SYMMETRY_STEP_RAD,
 };
 use crate::keypoints::RgbView;
-use crate::pipeline::{Detection2D, Frame, Pipeline, Status};
-
-/// Box noise of a simulated 2D detector (fractions of the box size, seeded per image).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BoxNoise {
-    /// Standard deviation of the centre shift, fraction of the box size.
-    pub centre_sigma: f64,
-    /// Standard deviation of the log scale.
-    pub scale_sigma: f64,
-    /// Seed; image (scene, im) is perturbed with seed ^ hash(scene, im).
-    pub seed: u64,
-}
+use crate::geometry::Pose;
+use crate::pipeline::{Detection2D, Frame, ObjectResult, Pipeline, Status};
 
 /// What [`run_dataset`] needs besides the pipeline.
 #[derive(Debug, Clone)]
@@ -55,21 +44,6 @@ pub enum DatasetError {
         /// The cause.
         source: crate::keypoints::NetworkError,
     },
-}
-
-fn jitter(b: [f64; 4], noise: &BoxNoise, rng: &mut Pcg64Mcg) -> [f64; 4] {
-    let [x, y, w, h] = b;
-    let size = w.max(h);
-    let normal = |rng: &mut Pcg64Mcg| {
-        // Box–Muller.
-        let u1: f64 = rng.random::<f64>().max(1e-300);
-        let u2: f64 = rng.random();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    };
-    let cx = x + 0.5 * w + normal(rng) * noise.centre_sigma * size;
-    let cy = y + 0.5 * h + normal(rng) * noise.centre_sigma * size;
-    let s = (normal(rng) * noise.scale_sigma).exp();
-    [cx - 0.5 * w * s, cy - 0.5 * h * s, w * s, h * s]
 }
 
 /// Runs the pipeline over every image of `dataset` and returns one record per detection, in
@@ -103,29 +77,7 @@ pub fn run_dataset_with(
     run: &DatasetRun,
     mut sink: impl FnMut(Vec<Record>, usize),
 ) -> Result<(), DatasetError> {
-    let infos = dataset.models_info()?;
-    let symmetries: BTreeMap<u32, Vec<Symmetry>> = infos
-        .iter()
-        .map(|(id, info)| {
-            let discrete: Vec<Symmetry> = info
-                .symmetries_discrete
-                .iter()
-                .map(Symmetry::from_bop_4x4)
-                .collect();
-            let continuous: Vec<ContinuousSymmetry> = info
-                .symmetries_continuous
-                .iter()
-                .map(|c| ContinuousSymmetry {
-                    axis: c.axis.into(),
-                    offset_mm: c.offset.into(),
-                })
-                .collect();
-            (
-                *id,
-                symmetry_transforms(&discrete, &continuous, CONTINUOUS_SYMMETRY_STEP_RAD),
-            )
-        })
-        .collect();
+    let symmetries = Symmetries::from_models_info(&dataset.models_info()?);
     let options = ReadOptions {
         depth: false,
         masks: false,
@@ -142,35 +94,157 @@ pub fn run_dataset_with(
     Ok(())
 }
 
+/// Each object's symmetry transforms (BOP `models_info.json`), for the symmetry-aware error.
+#[derive(Debug, Clone, Default)]
+pub struct Symmetries(BTreeMap<u32, Vec<Symmetry>>);
+
+impl Symmetries {
+    /// From BOP model infos (discrete symmetries, continuous ones sampled).
+    pub fn from_models_info(infos: &BTreeMap<u32, ModelInfo>) -> Self {
+        Self(
+            infos
+                .iter()
+                .map(|(id, info)| {
+                    let discrete: Vec<Symmetry> = info
+                        .symmetries_discrete
+                        .iter()
+                        .map(Symmetry::from_bop_4x4)
+                        .collect();
+                    let continuous: Vec<ContinuousSymmetry> = info
+                        .symmetries_continuous
+                        .iter()
+                        .map(|c| ContinuousSymmetry {
+                            axis: c.axis.into(),
+                            offset_mm: c.offset.into(),
+                        })
+                        .collect();
+                    (
+                        *id,
+                        symmetry_transforms(&discrete, &continuous, CONTINUOUS_SYMMETRY_STEP_RAD),
+                    )
+                })
+                .collect(),
+        )
+    }
+
+    /// The transforms of one object (empty when it has none or is unknown).
+    pub fn of(&self, obj_id: u32) -> &[Symmetry] {
+        self.0.get(&obj_id).map_or(&[][..], Vec::as_slice)
+    }
+}
+
+/// The ground truth a record is scored against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InstanceTruth {
+    /// BOP object id.
+    pub obj_id: u32,
+    /// Index of the instance in the image's `scene_gt` list.
+    pub inst: usize,
+    /// Ground-truth pose, model → camera, mm.
+    pub pose: Pose,
+    /// Visible fraction, when known.
+    pub visib_fract: Option<f64>,
+}
+
+/// Where a detection was seen: image ids, camera matrix and the box given to the pipeline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sighting {
+    /// BOP scene id.
+    pub scene_id: u32,
+    /// BOP image id.
+    pub im_id: u32,
+    /// Camera matrix, row-major.
+    pub k: [f64; 9],
+    /// Box `[x, y, w, h]`, px.
+    pub bbox: [f64; 4],
+}
+
+/// The record of one pipeline result against its ground truth: errors, status, keypoints,
+/// timings. The dataset evaluation and the bag replay both build records here.
+pub fn record_for(
+    at: &Sighting,
+    r: &ObjectResult,
+    gt: &InstanceTruth,
+    symmetries: &Symmetries,
+) -> Record {
+    let (rot, rot_sym, trans) = match &r.pose {
+        Some(p) => (
+            Some(rotation_error_deg(&p.rotation, &gt.pose.rotation)),
+            Some(rotation_error_sym_deg(
+                &p.rotation,
+                &gt.pose.rotation,
+                symmetries.of(gt.obj_id),
+            )),
+            Some(translation_error_mm(
+                &p.translation_mm,
+                &gt.pose.translation_mm,
+            )),
+        ),
+        None => (None, None, None),
+    };
+    let reason = match &r.status {
+        Status::BadBox(s)
+        | Status::PnpFailed(s)
+        | Status::FeatureFailed(s)
+        | Status::BadInput(s) => Some(s.clone()),
+        _ => None,
+    };
+    Record {
+        scene_id: at.scene_id,
+        im_id: at.im_id,
+        obj_id: gt.obj_id,
+        inst: gt.inst,
+        // Without detectors the pipeline reports `no_detector`; for evaluation the pose is what
+        // matters (the protocol trains its own detectors), so that counts as scored.
+        status: match r.status {
+            Status::Ok | Status::NoDetector => "ok".to_string(),
+            ref s => s.name().to_string(),
+        },
+        reason,
+        visib_fract: gt.visib_fract,
+        bbox: at.bbox,
+        k: at.k,
+        r: r.pose.map(|p| p.rotation_row_major()),
+        t: r.pose.map(|p| p.translation_list_mm()),
+        r_gt: gt.pose.rotation_row_major(),
+        t_gt: gt.pose.translation_list_mm(),
+        keypoints: r.keypoints.iter().map(|(p, s)| [p.x, p.y, *s]).collect(),
+        rot_err_deg: rot,
+        rot_err_sym_deg: rot_sym,
+        trans_err_mm: trans,
+        fold: None,
+        p_fail: BTreeMap::new(),
+        timing_us: [
+            ("keypoints_per_crop", r.timings.keypoints_us),
+            ("pnp", r.timings.pnp_us),
+            ("features", r.timings.features_us),
+            ("detector", r.timings.detector_us),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect(),
+    }
+}
+
 fn run_frame(
     frame: &BopFrame,
     pipeline: &mut Pipeline,
     run: &DatasetRun,
-    symmetries: &BTreeMap<u32, Vec<Symmetry>>,
+    symmetries: &Symmetries,
 ) -> Result<Vec<Record>, DatasetError> {
-    let mut rng = run.noise.map(|n| {
-        Pcg64Mcg::seed_from_u64(n.seed ^ (u64::from(frame.scene_id) << 32 | u64::from(frame.im_id)))
-    });
-    let mut detections = Vec::new();
-    let mut gts = Vec::new();
-    for gt in &frame.instances {
-        let Some(info) = gt.info.as_ref() else {
-            continue;
-        };
-        let [x, y, w, h] = info.bbox_visib;
-        if w <= 0 || h <= 0 {
-            continue; // Nothing visible: no detector would fire.
-        }
-        let mut b = [x as f64, y as f64, w as f64, h as f64];
-        if let (Some(noise), Some(rng)) = (run.noise.as_ref(), rng.as_mut()) {
-            b = jitter(b, noise, rng);
-        }
-        detections.push(Detection2D {
-            class_id: gt.obj_id.to_string(),
-            bbox_px: b,
-        });
-        gts.push(gt);
-    }
+    let (owners, detections): (Vec<usize>, Vec<Detection2D>) =
+        simulated_boxes(frame, run.noise.as_ref())
+            .into_iter()
+            .map(|b| {
+                (
+                    b.instance,
+                    Detection2D {
+                        class_id: b.obj_id.to_string(),
+                        bbox_px: b.bbox_px,
+                    },
+                )
+            })
+            .unzip();
     let camera = Camera::pinhole(frame.intrinsics);
     let (width, height) = (frame.image.width() as usize, frame.image.height() as usize);
     let results = pipeline
@@ -191,66 +265,27 @@ fn run_frame(
         })?;
     let k = frame.intrinsics.to_k();
     Ok(results
-        .into_iter()
-        .zip(gts)
+        .iter()
+        .zip(&owners)
         .zip(&detections)
-        .map(|((r, gt), det)| {
-            let (rot, rot_sym, trans) = match &r.pose {
-                Some(p) => (
-                    Some(rotation_error_deg(&p.rotation, &gt.pose.rotation)),
-                    Some(rotation_error_sym_deg(
-                        &p.rotation,
-                        &gt.pose.rotation,
-                        symmetries.get(&gt.obj_id).map_or(&[][..], Vec::as_slice),
-                    )),
-                    Some(translation_error_mm(
-                        &p.translation_mm,
-                        &gt.pose.translation_mm,
-                    )),
-                ),
-                None => (None, None, None),
-            };
-            let reason = match &r.status {
-                Status::BadBox(s) | Status::PnpFailed(s) | Status::FeatureFailed(s) => {
-                    Some(s.clone())
-                }
-                _ => None,
-            };
-            Record {
-                scene_id: frame.scene_id,
-                im_id: frame.im_id,
-                obj_id: gt.obj_id,
-                inst: gt.inst,
-                // Without detectors the pipeline reports `no_detector`; for the dataset run the
-                // pose is what matters, so that counts as scored.
-                status: match r.status {
-                    Status::Ok | Status::NoDetector => "ok".to_string(),
-                    ref s => s.name().to_string(),
+        .map(|((r, &i), det)| {
+            let gt = &frame.instances[i];
+            record_for(
+                &Sighting {
+                    scene_id: frame.scene_id,
+                    im_id: frame.im_id,
+                    k,
+                    bbox: det.bbox_px,
                 },
-                reason,
-                visib_fract: gt.info.as_ref().map(|i| i.visib_fract),
-                bbox: det.bbox_px,
-                k,
-                r: r.pose.map(|p| p.rotation_row_major()),
-                t: r.pose.map(|p| p.translation_list_mm()),
-                r_gt: gt.pose.rotation_row_major(),
-                t_gt: gt.pose.translation_list_mm(),
-                keypoints: r.keypoints.iter().map(|(p, s)| [p.x, p.y, *s]).collect(),
-                rot_err_deg: rot,
-                rot_err_sym_deg: rot_sym,
-                trans_err_mm: trans,
-                fold: None,
-                p_fail: BTreeMap::new(),
-                timing_us: [
-                    ("keypoints_per_crop", r.timings.keypoints_us),
-                    ("pnp", r.timings.pnp_us),
-                    ("features", r.timings.features_us),
-                    ("detector", r.timings.detector_us),
-                ]
-                .into_iter()
-                .map(|(k, v)| (k.to_string(), v))
-                .collect(),
-            }
+                r,
+                &InstanceTruth {
+                    obj_id: gt.obj_id,
+                    inst: gt.inst,
+                    pose: gt.pose,
+                    visib_fract: gt.info.as_ref().map(|i| i.visib_fract),
+                },
+                symmetries,
+            )
         })
         .collect())
 }

@@ -4,6 +4,7 @@
 pub mod analysis;
 #[cfg(feature = "onnx")]
 pub mod dataset;
+pub mod folder;
 pub mod metrics;
 pub mod plots;
 pub mod protocol;

@@ -1,0 +1,22 @@
+# The failure detector's verdict on one object's pose: one per input vision_msgs/Detection2D.
+# Poses map model -> camera, in metres, in the camera optical frame of the enclosing header.
+# A grasp planner grasps only ACCEPTED objects; REJECTED and UNSCORED ones need a new estimate.
+
+uint8 ACCEPTED=0   # failure probability below the threshold: trust the pose
+uint8 REJECTED=1   # predicted failure: rotation error likely above tau_deg
+uint8 UNSCORED=2   # could not be scored (see status and reason): do not trust the pose
+
+string id                       # id of the input Detection2D
+string class_id                 # object name of the model card ("" if unknown)
+uint32 object_id                # BOP object id (0 if unknown)
+vision_msgs/BoundingBox2D bbox  # the input box, pixels
+bool pose_valid                 # false when no pose could be estimated
+geometry_msgs/Pose pose         # PnP pose, metres (identity when pose_valid is false)
+float64 failure_probability     # calibrated P(rotation error > tau_deg); NaN when unscored
+float64 threshold               # decision threshold t* of the object's detector; NaN when none
+float64 tau_deg                 # tau of the detector, degrees
+uint8 verdict                   # ACCEPTED, REJECTED or UNSCORED
+string status                   # "ok" or the reason: no_detector, too_few_keypoints, pnp_failed, ...
+string reason                   # human-readable detail of a non-ok status ("" when ok)
+uint32 keypoints_used           # keypoints above the confidence threshold given to PnP
+uint32 inliers                  # PnP inliers among them

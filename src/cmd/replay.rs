@@ -1,0 +1,155 @@
+//! `metapose replay`: a bag through the pipeline the node runs; writes the results bag and,
+//! when the bag carries ground truth, the same report folder as `metapose eval`.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use metapose::bop::read_models_info;
+use metapose::eval::dataset::Symmetries;
+use metapose::eval::folder::{model_keypoints, write_report_folder};
+use metapose::eval::report::ProtocolSettings;
+use metapose::keypoints::KeypointNetwork;
+use metapose::pipeline::{Pipeline, PipelineConfig};
+use metapose::replay::{replay, ReplayOptions};
+
+/// Arguments of `metapose replay`.
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The input bag (MCAP).
+    bag: PathBuf,
+    /// The results bag to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// BOP dataset root of the bag's frames (its models_info.json gives the symmetries).
+    #[arg(long)]
+    dataset: Option<PathBuf>,
+    /// Write report.json / report.md / records.jsonl / plots here (needs ground truth in the bag).
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Model card of the keypoint network.
+    #[arg(long, default_value = "models/keypoints.yaml")]
+    model: PathBuf,
+    /// Folder of the failure detectors (`<object>.yaml`).
+    #[arg(long, default_value = "config/detectors")]
+    detectors: PathBuf,
+    /// τ of the live verdicts, degrees.
+    #[arg(long, default_value_t = 5.0)]
+    verdict_tau: f64,
+    /// Thresholds τ of the report, degrees.
+    #[arg(long, default_value = "5,10", value_delimiter = ',')]
+    tau: Vec<f64>,
+    /// Cross-validation folds of the report.
+    #[arg(long, default_value_t = 5)]
+    folds: usize,
+    /// Seed of the report's folds.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// onnxruntime intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Input topics.
+    #[arg(long, default_value = "/camera/image_raw")]
+    image_topic: String,
+    /// Compressed image topic.
+    #[arg(long, default_value = "/camera/image_raw/compressed")]
+    compressed_topic: String,
+    /// Camera info topic.
+    #[arg(long, default_value = "/camera/camera_info")]
+    camera_info_topic: String,
+    /// Detections topic.
+    #[arg(long, default_value = "/detections")]
+    detections_topic: String,
+    /// Ground-truth topic.
+    #[arg(long, default_value = "/ground_truth")]
+    ground_truth_topic: String,
+    /// Largest stamp difference between an image and its detections, ms.
+    #[arg(long, default_value_t = 5.0)]
+    slop_ms: f64,
+    /// Do not write overlay images.
+    #[arg(long)]
+    no_overlays: bool,
+}
+
+/// Runs the replay.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let network = KeypointNetwork::load(&args.model, args.threads)?;
+    let card = network.card().clone();
+    let mut pipeline = Pipeline::new(
+        network,
+        PipelineConfig {
+            tau_deg: args.verdict_tau,
+            ..Default::default()
+        },
+    );
+    if args.detectors.is_dir() {
+        let n = pipeline.load_detectors(&args.detectors)?;
+        tracing::info!(detectors = n, dir = %args.detectors.display(), "failure detectors loaded");
+    } else {
+        tracing::warn!(dir = %args.detectors.display(), "no detectors: every object is unscored (no_detector)");
+    }
+    let symmetries = match &args.dataset {
+        Some(d) => Symmetries::from_models_info(&read_models_info(&d.join("models/models_info.json"))?),
+        None => Symmetries::default(),
+    };
+    let mut options = ReplayOptions {
+        overlays: !args.no_overlays,
+        symmetries,
+        ..Default::default()
+    };
+    options.topics.image = args.image_topic.clone();
+    options.topics.image_compressed = args.compressed_topic.clone();
+    options.topics.camera_info = args.camera_info_topic.clone();
+    options.topics.detections = args.detections_topic.clone();
+    options.topics.ground_truth = args.ground_truth_topic.clone();
+    options.sync.slop_ns = (args.slop_ms * 1e6).round() as u64;
+    let total = std::fs::metadata(&args.bag)
+        .with_context(|| format!("input bag {}", args.bag.display()))?
+        .len();
+    let bar = indicatif::ProgressBar::new_spinner().with_style(
+        indicatif::ProgressStyle::with_template("{spinner} {pos} messages {per_sec} {elapsed} {msg}")
+            .expect("valid template"),
+    );
+    bar.set_message(format!("{} MB", total >> 20));
+    let out = replay(&args.bag, &args.out, &mut pipeline, &options, |n| bar.set_position(n))?;
+    bar.finish_and_clear();
+    let s = &out.summary;
+    eprintln!(
+        "replayed {} messages: {} frames, {} detections {:?}; {:.1} s ({:.2} frames/s), network {:.1} s",
+        s.messages_read,
+        s.frames,
+        s.detections,
+        s.statuses,
+        s.wall_s,
+        s.frames as f64 / s.wall_s.max(1e-9),
+        s.network_s
+    );
+    println!("{}", serde_json::to_string(&s)?);
+    if let Some(dir) = &args.report {
+        let mut records = out.records;
+        if records.is_empty() {
+            tracing::warn!("the bag has no ground truth for its detections: no report");
+        } else {
+            let settings = ProtocolSettings {
+                taus_deg: args.tau.clone(),
+                folds: args.folds,
+                seed: args.seed,
+            };
+            let (_, md) = write_report_folder(
+                dir,
+                &args.bag.display().to_string(),
+                &mut records,
+                &model_keypoints(&card.objects),
+                &settings,
+            )?;
+            eprint!("{md}");
+        }
+    }
+    if let Some(damage) = &s.damage {
+        anyhow::bail!(
+            "input bag damaged: {damage}; the results of the {} frames before it are in {}",
+            s.frames,
+            args.out.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,110 @@
+//! The report folder: `report.json`, `report.md`, `records.jsonl` and the plots, written from a
+//! set of records. `metapose eval` and `metapose replay` both end here, so a dataset and a bag
+//! of the same frames give reports in one format by one code path.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+
+use super::analysis::{by_visibility, sample_efficiency_all, visibility_markdown, EfficiencySettings};
+use super::plots::{plots_markdown, write_plots};
+use super::records::{write_records, Record};
+use super::report::{evaluate, markdown, ProtocolSettings, Report};
+
+/// A report folder could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum FolderError {
+    /// A file could not be written.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// Records or plots failed.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// Median of the positive values (NaN when there are none).
+fn median_positive(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| *x > 0.0);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median per-stage timings of the records, µs (`keypoints_per_crop`, `pnp`, `features`,
+/// `detector`).
+pub fn median_timings(records: &[Record]) -> BTreeMap<String, f64> {
+    ["keypoints_per_crop", "pnp", "features", "detector"]
+        .into_iter()
+        .map(|name| {
+            let v = records
+                .iter()
+                .filter_map(|r| r.timing_us.get(name).copied())
+                .collect();
+            (name.to_string(), median_positive(v))
+        })
+        .collect()
+}
+
+/// Runs the protocol on `records` (folds and predictions are written into them) and writes the
+/// report folder; returns the report and its Markdown.
+///
+/// # Errors
+/// [`FolderError`] when a file cannot be written.
+pub fn write_report_folder(
+    dir: &Path,
+    dataset: &str,
+    records: &mut [Record],
+    model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    settings: &ProtocolSettings,
+) -> Result<(Report, String), FolderError> {
+    let io = |path: PathBuf| move |source| FolderError::Io { path, source };
+    std::fs::create_dir_all(dir).map_err(io(dir.to_path_buf()))?;
+    let timing = median_timings(records);
+    let mut report = evaluate(dataset, records, model_keypoints, settings, timing);
+    report.visibility = settings
+        .taus_deg
+        .iter()
+        .map(|&t| by_visibility(records, t))
+        .collect();
+    report.sample_efficiency = sample_efficiency_all(
+        records,
+        model_keypoints,
+        settings,
+        &EfficiencySettings::default(),
+    );
+    let files = write_plots(dir, records, &report, &report.sample_efficiency)
+        .map_err(|e| FolderError::Other(format!("plots: {e}")))?;
+    let md = format!(
+        "{}\n{}\n{}",
+        markdown(&report),
+        visibility_markdown(&report.visibility),
+        plots_markdown(dir, &files)
+    );
+    let json = serde_json::to_string_pretty(&report)
+        .map_err(|e| FolderError::Other(format!("report.json: {e}")))?;
+    let path = dir.join("report.json");
+    std::fs::write(&path, json).map_err(io(path.clone()))?;
+    let path = dir.join("report.md");
+    std::fs::write(&path, &md).map_err(io(path.clone()))?;
+    write_records(&dir.join("records.jsonl"), records)
+        .map_err(|e| FolderError::Other(format!("records.jsonl: {e}")))?;
+    Ok((report, md))
+}
+
+/// Each card object's keypoints by BOP id, as the protocol wants them.
+pub fn model_keypoints(
+    objects: &[crate::keypoints::CardObject],
+) -> BTreeMap<u32, (String, Vec<Vector3<f64>>)> {
+    objects
+        .iter()
+        .map(|o| (o.id, (o.name.clone(), o.keypoints())))
+        .collect()
+}

@@ -1,0 +1,658 @@
+//! Replays a ROS 2 bag through the pipeline, as the live node would have run it: inputs matched
+//! by stamp ([`crate::sync`]), converted by [`crate::ros::convert`], the node's output topics
+//! written to a results bag with overlay images, and, when the bag carries ground truth, one
+//! evaluation record per detection.
+//!
+//! Three threads overlap the work: one reads and decodes the bag (CDR, JPEG/PNG), one runs the
+//! pipeline, one draws overlays and writes the results bag. Channels between them are bounded,
+//! so memory does not grow with the bag's length. Every detection leaves as exactly one
+//! `PoseFailure` (scored, or with the reason it could not be), and a damaged bag keeps every
+//! result up to the damage.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
+use std::time::Instant;
+
+use image::RgbImage;
+use nalgebra::Point2;
+
+use crate::bag::{BagError, BagOptions, BagReader, BagWriter, Topics};
+use crate::camera::Camera;
+use crate::eval::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
+use crate::eval::records::Record;
+use crate::geometry::Pose;
+use crate::keypoints::RgbView;
+use crate::overlay::{self, OverlayObject};
+use crate::pipeline::{Frame, ObjectResult, Pipeline, Status, Timings};
+use crate::ros::convert::{
+    camera_from_info, compressed_to_rgb, detections_from_msg, frame_outputs, image_to_rgb,
+    FrameOutputs, InputDetection,
+};
+use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
+use crate::ros::msgs::metapose_msgs::{
+    GroundTruthArray, PoseFailure, PoseFailureArray, ReestimationRequest,
+};
+use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::std_msgs::Header;
+use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+use crate::sync::{FrameSync, SyncConfig, SyncEvent};
+
+/// Output topic names (the node's, under its namespace `/metapose`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OutputTopics {
+    /// `metapose_msgs/PoseFailureArray`.
+    pub pose_failures: String,
+    /// `vision_msgs/Detection3DArray`, every detection.
+    pub detections_3d: String,
+    /// `vision_msgs/Detection3DArray`, accepted only.
+    pub accepted: String,
+    /// `metapose_msgs/ReestimationRequest`.
+    pub reestimate: String,
+    /// `sensor_msgs/CompressedImage` (JPEG) overlays.
+    pub overlay: String,
+}
+
+impl Default for OutputTopics {
+    fn default() -> Self {
+        Self {
+            pose_failures: "/metapose/pose_failures".into(),
+            detections_3d: "/metapose/detections_3d".into(),
+            accepted: "/metapose/accepted".into(),
+            reestimate: "/metapose/reestimate".into(),
+            overlay: "/metapose/overlay/compressed".into(),
+        }
+    }
+}
+
+/// Replay settings.
+#[derive(Debug, Clone)]
+pub struct ReplayOptions {
+    /// Input topics.
+    pub topics: Topics,
+    /// Output topics.
+    pub outputs: OutputTopics,
+    /// Stamp matching.
+    pub sync: SyncConfig,
+    /// Draw and write overlay images.
+    pub overlays: bool,
+    /// Symmetries for the symmetry-aware error of the records.
+    pub symmetries: Symmetries,
+}
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        Self {
+            topics: Topics::default(),
+            outputs: OutputTopics::default(),
+            sync: SyncConfig::default(),
+            overlays: true,
+            symmetries: Symmetries::default(),
+        }
+    }
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct ReplaySummary {
+    /// Messages read from the input bag.
+    pub messages_read: u64,
+    /// Frames run through the pipeline.
+    pub frames: u64,
+    /// Detections that left with a result (every one that entered).
+    pub detections: u64,
+    /// Detections per status (`ok`, `no_detector`, `no_image`, …).
+    pub statuses: BTreeMap<String, u64>,
+    /// Input messages that could not be used, by reason (`bad_message:/topic`, …).
+    pub skipped: BTreeMap<String, u64>,
+    /// Images without detections, by reason.
+    pub dropped_images: BTreeMap<String, u64>,
+    /// Where and why reading stopped early, when the bag is damaged.
+    pub damage: Option<String>,
+    /// Wall time of the whole replay, s.
+    pub wall_s: f64,
+    /// Time inside the keypoint network (crop + inference + decode), s.
+    pub network_s: f64,
+}
+
+/// The replay's results.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOutput {
+    /// Counters.
+    pub summary: ReplaySummary,
+    /// One record per detection that has ground truth in the bag.
+    pub records: Vec<Record>,
+}
+
+/// Why a replay could not run at all (damage inside the bag is not one: see
+/// [`ReplaySummary::damage`]).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The input could not be opened or the results bag written.
+    #[error(transparent)]
+    Bag(#[from] BagError),
+    /// The network failed on a whole frame.
+    #[error("frame at {stamp_ns} ns: {source}")]
+    Network {
+        /// Stamp of the frame.
+        stamp_ns: u64,
+        /// The cause.
+        source: crate::keypoints::NetworkError,
+    },
+}
+
+/// A unit of work from the reader to the pipeline.
+enum Work {
+    Frame {
+        header: Header,
+        image: RgbImage,
+        camera: Camera,
+        detections: Vec<InputDetection>,
+    },
+    /// Detections that cannot be run (no image, bad image, no camera info).
+    Unscorable {
+        header: Header,
+        detections: Vec<InputDetection>,
+        status: Status,
+    },
+    Truth(GroundTruthArray),
+    Progress(u64),
+    End {
+        messages: u64,
+        skipped: BTreeMap<String, u64>,
+        dropped_images: BTreeMap<String, u64>,
+        damage: Option<String>,
+    },
+}
+
+/// A unit of work from the pipeline to the writer.
+struct Written {
+    stamp_ns: u64,
+    outputs: FrameOutputs,
+    overlay: Option<(RgbImage, Camera, Vec<OverlayItem>)>,
+}
+
+struct OverlayItem {
+    bbox_px: [f64; 4],
+    colour: image::Rgb<u8>,
+    keypoints: Vec<(Point2<f64>, f64)>,
+    pose: Option<Pose>,
+    axis_mm: f64,
+}
+
+type Sync = FrameSync<(Header, Result<RgbImage, String>), CameraInfo, (Header, Detection2DArray)>;
+
+struct ReaderState {
+    sync: Sync,
+    skipped: BTreeMap<String, u64>,
+    dropped_images: BTreeMap<String, u64>,
+}
+
+fn bump(map: &mut BTreeMap<String, u64>, key: &str) {
+    *map.entry(key.to_string()).or_default() += 1;
+}
+
+/// Reads the bag and feeds the pipeline thread; returns when the bag ends or is damaged.
+fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, tx: &SyncSender<Work>) {
+    let reader = match BagReader::open(path) {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = tx.send(Work::End {
+                messages: 0,
+                skipped: BTreeMap::new(),
+                dropped_images: BTreeMap::new(),
+                damage: Some(e.to_string()),
+            });
+            return;
+        }
+    };
+    let mut st = ReaderState {
+        sync: FrameSync::new(sync),
+        skipped: BTreeMap::new(),
+        dropped_images: BTreeMap::new(),
+    };
+    let mut damage = None;
+    let mut messages = 0;
+    for (n, m) in reader.enumerate() {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::error!(error = %e, "input bag damaged; results up to here are kept");
+                damage = Some(e.to_string());
+                break;
+            }
+        };
+        messages += 1;
+        if n % 64 == 0 && tx.send(Work::Progress(messages)).is_err() {
+            return;
+        }
+        let topic = &*m.topic;
+        let events = if topic == topics.image {
+            decode_or_skip::<Image>(&m, &mut st.skipped).map(|img| {
+                let stamp = img.header.stamp.to_nanos();
+                let rgb = image_to_rgb(&img).map_err(|e| e.to_string());
+                st.sync.push_image(stamp, (img.header, rgb))
+            })
+        } else if topic == topics.image_compressed {
+            decode_or_skip::<CompressedImage>(&m, &mut st.skipped).map(|img| {
+                let stamp = img.header.stamp.to_nanos();
+                let rgb = compressed_to_rgb(&img).map_err(|e| e.to_string());
+                st.sync.push_image(stamp, (img.header, rgb))
+            })
+        } else if topic == topics.camera_info {
+            decode_or_skip::<CameraInfo>(&m, &mut st.skipped)
+                .map(|info| st.sync.push_info(info.header.stamp.to_nanos(), info))
+        } else if topic == topics.detections {
+            decode_or_skip::<Detection2DArray>(&m, &mut st.skipped).map(|d| {
+                let stamp = d.header.stamp.to_nanos();
+                st.sync.push_detections(stamp, (d.header.clone(), d))
+            })
+        } else if topic == topics.ground_truth {
+            if let Some(gt) = decode_or_skip::<GroundTruthArray>(&m, &mut st.skipped) {
+                if tx.send(Work::Truth(gt)).is_err() {
+                    return;
+                }
+            }
+            None
+        } else {
+            None
+        };
+        for ev in events.unwrap_or_default() {
+            if !forward(ev, &mut st, tx) {
+                return;
+            }
+        }
+    }
+    for ev in st.sync.flush() {
+        if !forward(ev, &mut st, tx) {
+            return;
+        }
+    }
+    let _ = tx.send(Work::End {
+        messages,
+        skipped: st.skipped,
+        dropped_images: st.dropped_images,
+        damage,
+    });
+}
+
+fn decode_or_skip<T: crate::ros::RosMessage>(
+    m: &crate::bag::BagMessage,
+    skipped: &mut BTreeMap<String, u64>,
+) -> Option<T> {
+    match m.decode::<T>() {
+        Ok(v) => Some(v),
+        Err(e) => {
+            tracing::warn!(topic = %m.topic, error = %e, "skipping a message that does not decode");
+            bump(skipped, &format!("bad_message:{}", m.topic));
+            None
+        }
+    }
+}
+
+/// Turns a sync event into work; false when the pipeline thread has gone.
+fn forward(
+    ev: SyncEvent<(Header, Result<RgbImage, String>), CameraInfo, (Header, Detection2DArray)>,
+    st: &mut ReaderState,
+    tx: &SyncSender<Work>,
+) -> bool {
+    let work = match ev {
+        SyncEvent::Frame {
+            image: (header, rgb),
+            info,
+            detections: (_, dets),
+            ..
+        } => {
+            let detections = detections_from_msg(&dets);
+            match (rgb, camera_from_info(&info)) {
+                (Ok(image), Ok(camera)) => Work::Frame {
+                    header,
+                    image,
+                    camera,
+                    detections,
+                },
+                (Err(why), _) => {
+                    tracing::warn!(%why, "image could not be used");
+                    Work::Unscorable {
+                        header,
+                        detections,
+                        status: Status::BadInput(format!("bad_image: {why}")),
+                    }
+                }
+                (_, Err(e)) => {
+                    tracing::warn!(error = %e, "camera_info could not be used");
+                    Work::Unscorable {
+                        header,
+                        detections,
+                        status: Status::BadInput(format!("bad_camera_info: {e}")),
+                    }
+                }
+            }
+        }
+        SyncEvent::NoCameraInfo {
+            detections: (header, dets),
+            ..
+        } => Work::Unscorable {
+            header,
+            detections: detections_from_msg(&dets),
+            status: Status::BadInput("no_camera_info: no camera info near this stamp".into()),
+        },
+        SyncEvent::Dropped {
+            detections: Some((header, dets)),
+            reason,
+            ..
+        } => Work::Unscorable {
+            header,
+            detections: detections_from_msg(&dets),
+            status: Status::BadInput(format!("{reason}: no image matched these detections")),
+        },
+        SyncEvent::Dropped {
+            detections: None,
+            reason,
+            ..
+        } => {
+            bump(&mut st.dropped_images, reason);
+            return true;
+        }
+    };
+    tx.send(work).is_ok()
+}
+
+/// Draws overlays and writes the results bag.
+fn write_results(
+    out: &Path,
+    topics: &OutputTopics,
+    rx: Receiver<Written>,
+) -> Result<(), BagError> {
+    let mut bag = BagWriter::create(out, BagOptions::default())?;
+    let failures = bag.channel::<PoseFailureArray>(&topics.pose_failures)?;
+    let det3 = bag.channel::<Detection3DArray>(&topics.detections_3d)?;
+    let accepted = bag.channel::<Detection3DArray>(&topics.accepted)?;
+    let reestimate = bag.channel::<ReestimationRequest>(&topics.reestimate)?;
+    let overlay_ch = bag.channel::<CompressedImage>(&topics.overlay)?;
+    let _ = bag.channel::<DiagnosticArray>("/diagnostics")?;
+    for w in rx {
+        let t = w.stamp_ns;
+        bag.write(failures, t, &w.outputs.failures)?;
+        bag.write(det3, t, &w.outputs.detections_3d)?;
+        bag.write(accepted, t, &w.outputs.accepted)?;
+        for r in &w.outputs.reestimate {
+            bag.write(reestimate, t, r)?;
+        }
+        if let Some((mut img, camera, items)) = w.overlay {
+            let objects: Vec<OverlayObject<'_>> = items
+                .iter()
+                .map(|o| OverlayObject {
+                    bbox_px: o.bbox_px,
+                    colour: o.colour,
+                    keypoints: &o.keypoints,
+                    min_confidence: 0.3,
+                    pose: o.pose.as_ref(),
+                    axis_mm: o.axis_mm,
+                })
+                .collect();
+            overlay::draw(&mut img, &camera, &objects);
+            let mut data = Vec::new();
+            let encoded = image::codecs::jpeg::JpegEncoder::new_with_quality(
+                std::io::Cursor::new(&mut data),
+                85,
+            )
+            .encode_image(&img);
+            match encoded {
+                Ok(()) => bag.write(
+                    overlay_ch,
+                    t,
+                    &CompressedImage {
+                        header: w.outputs.failures.header.clone(),
+                        format: "jpeg".into(),
+                        data,
+                    },
+                )?,
+                Err(e) => tracing::warn!(error = %e, "overlay not encoded"),
+            }
+        }
+    }
+    bag.finish()
+}
+
+/// Replays `input` into the results bag `output`; `progress` gets the input messages read.
+///
+/// # Errors
+/// [`ReplayError`] when the results bag cannot be written or the network fails on a frame.
+pub fn replay(
+    input: &Path,
+    output: &Path,
+    pipeline: &mut Pipeline,
+    options: &ReplayOptions,
+    mut progress: impl FnMut(u64),
+) -> Result<ReplayOutput, ReplayError> {
+    let start = Instant::now();
+    let (work_tx, work_rx) = sync_channel::<Work>(4);
+    let (out_tx, out_rx) = sync_channel::<Written>(4);
+    let mut result = ReplayOutput::default();
+    let card = pipeline.network().card().clone();
+    let tau = pipeline.config().tau_deg;
+    let axis_mm: BTreeMap<u32, f64> = card
+        .objects
+        .iter()
+        .map(|o| {
+            let r = o.keypoints().iter().map(|k| k.norm()).fold(0.0, f64::max);
+            (o.id, 0.6 * r)
+        })
+        .collect();
+    let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
+    let mut truths: BTreeMap<u64, GroundTruthArray> = BTreeMap::new();
+    let mut pending: BTreeMap<u64, Vec<(Sighting, InputDetection, ObjectResult)>> = BTreeMap::new();
+    let written = std::thread::scope(|s| -> Result<(), ReplayError> {
+        let topics = options.topics.clone();
+        let sync = options.sync;
+        s.spawn(move || read_bag(input, &topics, sync, &work_tx));
+        let writer = s.spawn(|| write_results(output, &options.outputs, out_rx));
+        let run = || -> Result<(), ReplayError> {
+            for work in work_rx {
+                let (header, detections, results, camera, image, k) = match work {
+                    Work::Progress(n) => {
+                        progress(n);
+                        continue;
+                    }
+                    Work::Truth(gt) => {
+                        let stamp = gt.header.stamp.to_nanos();
+                        if let Some(list) = pending.remove(&stamp) {
+                            score(&mut result.records, list, &gt, &options.symmetries);
+                        }
+                        truths.insert(stamp, gt);
+                        // Keep a bounded window of ground truth (it arrives beside its frame).
+                        while truths.len() > 64 {
+                            truths.pop_first();
+                        }
+                        continue;
+                    }
+                    Work::End {
+                        messages,
+                        skipped,
+                        dropped_images,
+                        damage,
+                    } => {
+                        result.summary.messages_read = messages;
+                        result.summary.skipped = skipped;
+                        result.summary.dropped_images = dropped_images;
+                        result.summary.damage = damage;
+                        break;
+                    }
+                    Work::Unscorable {
+                        header,
+                        detections,
+                        status,
+                    } => {
+                        let results = detections
+                            .iter()
+                            .enumerate()
+                            .map(|(i, d)| unscored(i, d, &card, status.clone()))
+                            .collect();
+                        (header, detections, results, None, None, [0.0; 9])
+                    }
+                    Work::Frame {
+                        header,
+                        image,
+                        camera,
+                        detections,
+                    } => {
+                        let boxes: Vec<_> = detections.iter().map(|d| d.detection.clone()).collect();
+                        let (w, h) = (image.width() as usize, image.height() as usize);
+                        let results = pipeline
+                            .process(&Frame {
+                                image: RgbView {
+                                    width: w,
+                                    height: h,
+                                    stride: 3 * w,
+                                    data: image.as_raw(),
+                                },
+                                camera: &camera,
+                                detections: &boxes,
+                            })
+                            .map_err(|source| ReplayError::Network {
+                                stamp_ns: header.stamp.to_nanos(),
+                                source,
+                            })?;
+                        result.summary.network_s += results
+                            .iter()
+                            .map(|r| r.timings.keypoints_us)
+                            .sum::<f64>()
+                            * 1e-6;
+                        result.summary.frames += 1;
+                        let k = camera.intrinsics.to_k();
+                        (header, detections, results, Some(camera), Some(image), k)
+                    }
+                };
+                let stamp = header.stamp.to_nanos();
+                let outputs = frame_outputs(&header, &detections, &results, &names, tau, 0.0);
+                for r in &results {
+                    result.summary.detections += 1;
+                    bump_u(&mut result.summary.statuses, r.status.name());
+                }
+                let overlay = match (options.overlays, image, camera) {
+                    (true, Some(img), Some(cam)) => Some((
+                        img,
+                        cam,
+                        results
+                            .iter()
+                            .zip(&outputs.failures.objects)
+                            .map(|(r, f)| OverlayItem {
+                                bbox_px: f.bbox.to_xywh(),
+                                colour: match f.verdict {
+                                    PoseFailure::ACCEPTED => overlay::ACCEPTED,
+                                    PoseFailure::REJECTED => overlay::REJECTED,
+                                    _ => overlay::UNSCORED,
+                                },
+                                keypoints: r.keypoints.clone(),
+                                pose: r.pose,
+                                axis_mm: r.obj_id.and_then(|id| axis_mm.get(&id).copied()).unwrap_or(50.0),
+                            })
+                            .collect(),
+                    )),
+                    _ => None,
+                };
+                let list: Vec<_> = detections
+                    .into_iter()
+                    .zip(results)
+                    .map(|(d, r)| {
+                        (
+                            Sighting {
+                                scene_id: 0,
+                                im_id: 0,
+                                k,
+                                bbox: d.detection.bbox_px,
+                            },
+                            d,
+                            r,
+                        )
+                    })
+                    .collect();
+                match truths.get(&stamp) {
+                    Some(gt) => score(&mut result.records, list, gt, &options.symmetries),
+                    None => {
+                        pending.insert(stamp, list);
+                    }
+                }
+                if out_tx
+                    .send(Written {
+                        stamp_ns: stamp,
+                        outputs,
+                        overlay,
+                    })
+                    .is_err()
+                {
+                    break;
+                }
+            }
+            Ok(())
+        };
+        let ran = run();
+        drop(out_tx);
+        let wrote = writer.join().expect("writer thread does not panic");
+        ran?;
+        wrote?;
+        Ok(())
+    });
+    written?;
+    result.summary.wall_s = start.elapsed().as_secs_f64();
+    Ok(result)
+}
+
+fn bump_u(map: &mut BTreeMap<String, u64>, key: &str) {
+    *map.entry(key.to_string()).or_default() += 1;
+}
+
+fn unscored(i: usize, d: &InputDetection, card: &crate::keypoints::ModelCard, status: Status) -> ObjectResult {
+    ObjectResult {
+        detection: i,
+        class_id: d.detection.class_id.clone(),
+        obj_id: card.object(&d.detection.class_id).map(|o| o.id),
+        keypoints: Vec::new(),
+        pose: None,
+        keypoints_used: 0,
+        inliers: Vec::new(),
+        p_fail: None,
+        threshold: None,
+        failed: None,
+        status,
+        timings: Timings::default(),
+    }
+}
+
+/// Records for one frame's results against its ground truth (matched by detection id =
+/// instance index); detections without a matching instance get no record.
+fn score(
+    records: &mut Vec<Record>,
+    list: Vec<(Sighting, InputDetection, ObjectResult)>,
+    gt: &GroundTruthArray,
+    symmetries: &Symmetries,
+) {
+    for (mut at, d, r) in list {
+        let Some(truth) = d
+            .id
+            .parse::<u32>()
+            .ok()
+            .and_then(|inst| gt.objects.iter().find(|o| o.instance == inst))
+        else {
+            tracing::warn!(id = %d.id, "detection has no ground-truth instance; not evaluated");
+            continue;
+        };
+        let Some(pose) = truth.pose.to_pose_mm() else {
+            continue;
+        };
+        at.scene_id = gt.scene_id;
+        at.im_id = gt.im_id;
+        records.push(record_for(
+            &at,
+            &r,
+            &InstanceTruth {
+                obj_id: truth.object_id,
+                inst: truth.instance as usize,
+                pose,
+                visib_fract: Some(truth.visib_fract),
+            },
+            symmetries,
+        ));
+    }
+}

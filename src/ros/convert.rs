@@ -1,0 +1,349 @@
+//! Between ROS messages and the pipeline: images, camera info and 2D detections in; verdicts,
+//! 3D detections and re-estimation requests out. The node and the bag replay both call these,
+//! so a bag replays exactly as the live node would have answered.
+//!
+//! Units: boxes and images in pixels (OpenCV convention), poses in metres in messages and in
+//! millimetres in the pipeline.
+
+use image::RgbImage;
+
+use super::msgs::geometry_msgs::{Pose, PoseWithCovariance};
+use super::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
+use super::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use super::msgs::std_msgs::Header;
+use super::msgs::vision_msgs::{
+    BoundingBox2D, BoundingBox3D, Detection2DArray, Detection3D, Detection3DArray,
+    ObjectHypothesis, ObjectHypothesisWithPose,
+};
+use crate::camera::{Camera, CameraError, CameraInfoModel};
+
+/// Why an input message could not be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InputError {
+    /// An image encoding metapose does not read.
+    #[error("unsupported image encoding {encoding:?} (rgb8, bgr8, mono8, rgba8, bgra8)")]
+    Encoding {
+        /// The message's encoding.
+        encoding: String,
+    },
+    /// Width, height, step and data length disagree.
+    #[error("image {width}x{height} with step {step} needs {needed} bytes, has {len}")]
+    Size {
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+        /// Bytes per row.
+        step: u32,
+        /// Bytes needed.
+        needed: u64,
+        /// Bytes present.
+        len: usize,
+    },
+    /// A compressed image that does not decode.
+    #[error("compressed image ({format:?}) does not decode: {why}")]
+    Compressed {
+        /// The message's format field.
+        format: String,
+        /// The decoder's message.
+        why: String,
+    },
+    /// Camera info without a usable camera model.
+    #[error("camera_info: {0}")]
+    Camera(#[from] CameraError),
+}
+
+impl InputError {
+    /// A short machine-readable name for counters.
+    pub fn name(&self) -> &'static str {
+        match self {
+            InputError::Encoding { .. } => "bad_encoding",
+            InputError::Size { .. } => "bad_image_size",
+            InputError::Compressed { .. } => "bad_compressed_image",
+            InputError::Camera(_) => "bad_camera_info",
+        }
+    }
+}
+
+/// An image message as 8-bit RGB (rgb8, bgr8, mono8, rgba8, bgra8; rows may be padded).
+///
+/// # Errors
+/// [`InputError::Encoding`] or [`InputError::Size`].
+pub fn image_to_rgb(msg: &Image) -> Result<RgbImage, InputError> {
+    let channels: usize = match msg.encoding.as_str() {
+        "rgb8" | "bgr8" => 3,
+        "mono8" | "8UC1" => 1,
+        "rgba8" | "bgra8" => 4,
+        _ => {
+            return Err(InputError::Encoding {
+                encoding: msg.encoding.clone(),
+            })
+        }
+    };
+    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
+    let row = w * channels;
+    let needed = if h == 0 {
+        0
+    } else {
+        (h - 1) as u64 * step as u64 + row as u64
+    };
+    if w == 0 || h == 0 || step < row || (msg.data.len() as u64) < needed {
+        return Err(InputError::Size {
+            width: msg.width,
+            height: msg.height,
+            step: msg.step,
+            needed: needed.max(row as u64 * h as u64),
+            len: msg.data.len(),
+        });
+    }
+    let swap = msg.encoding.starts_with("bgr");
+    let mut out = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        let src = &msg.data[y * step..y * step + row];
+        for px in src.chunks_exact(channels) {
+            match (channels, swap) {
+                (1, _) => out.extend([px[0]; 3]),
+                (_, false) => out.extend(&px[..3]),
+                (_, true) => out.extend([px[2], px[1], px[0]]),
+            }
+        }
+    }
+    Ok(RgbImage::from_raw(w as u32, h as u32, out).expect("buffer sized above"))
+}
+
+/// A compressed image (JPEG or PNG, told by its bytes) as 8-bit RGB.
+///
+/// # Errors
+/// [`InputError::Compressed`] when it does not decode.
+pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<RgbImage, InputError> {
+    image::load_from_memory(&msg.data)
+        .map(|img| img.to_rgb8())
+        .map_err(|e| InputError::Compressed {
+            format: msg.format.clone(),
+            why: e.to_string(),
+        })
+}
+
+/// The camera model of a CameraInfo (K and plumb_bob distortion).
+///
+/// # Errors
+/// [`InputError::Camera`] for a singular K or an unsupported distortion model.
+pub fn camera_from_info(msg: &CameraInfo) -> Result<Camera, InputError> {
+    Ok(Camera::from_camera_info(&CameraInfoModel {
+        width: msg.width,
+        height: msg.height,
+        distortion_model: msg.distortion_model.clone(),
+        d: msg.d.clone(),
+        k: msg.k,
+    })?)
+}
+
+/// One detection as the pipeline takes it, with the input's id.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputDetection {
+    /// `Detection2D.id`.
+    pub id: String,
+    /// Class (the best-scoring hypothesis; "" when there is none) and box.
+    pub detection: crate::pipeline::Detection2D,
+}
+
+/// The detections of a Detection2DArray, in input order. The class is the hypothesis with the
+/// highest score; a detection without hypotheses keeps an empty class (scored as unknown).
+pub fn detections_from_msg(msg: &Detection2DArray) -> Vec<InputDetection> {
+    msg.detections
+        .iter()
+        .map(|d| {
+            let class = d
+                .results
+                .iter()
+                .max_by(|a, b| a.hypothesis.score.total_cmp(&b.hypothesis.score))
+                .map(|r| r.hypothesis.class_id.clone())
+                .unwrap_or_default();
+            InputDetection {
+                id: d.id.clone(),
+                detection: crate::pipeline::Detection2D {
+                    class_id: class,
+                    bbox_px: d.bbox.to_xywh(),
+                },
+            }
+        })
+        .collect()
+}
+
+/// What the node publishes for one frame.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FrameOutputs {
+    /// `~/pose_failures`: every detection, in input order.
+    pub failures: PoseFailureArray,
+    /// `~/detections_3d`: every detection, score = 1 − failure probability (0 when unscored).
+    pub detections_3d: Detection3DArray,
+    /// `~/accepted`: only the objects whose verdict is ACCEPTED (the grasp planner's feed).
+    pub accepted: Detection3DArray,
+    /// `~/reestimate`: one request per rejected or unscored object.
+    pub reestimate: Vec<ReestimationRequest>,
+}
+
+/// Builds the output messages of one frame from the pipeline's results (same order as
+/// `inputs`). `names` maps a BOP id to the object name; `tau_deg` is the detectors' τ.
+pub fn frame_outputs(
+    header: &Header,
+    inputs: &[InputDetection],
+    results: &[crate::pipeline::ObjectResult],
+    names: &dyn Fn(u32) -> Option<String>,
+    tau_deg: f64,
+    latency_ms: f64,
+) -> FrameOutputs {
+    use crate::pipeline::Status;
+    let mut out = FrameOutputs {
+        failures: PoseFailureArray {
+            header: header.clone(),
+            objects: Vec::with_capacity(results.len()),
+            latency_ms,
+        },
+        detections_3d: Detection3DArray {
+            header: header.clone(),
+            detections: Vec::with_capacity(results.len()),
+        },
+        accepted: Detection3DArray {
+            header: header.clone(),
+            detections: Vec::new(),
+        },
+        reestimate: Vec::new(),
+    };
+    for (input, r) in inputs.iter().zip(results) {
+        let verdict = match (&r.status, r.failed) {
+            (Status::Ok, Some(false)) => PoseFailure::ACCEPTED,
+            (Status::Ok, Some(true)) => PoseFailure::REJECTED,
+            _ => PoseFailure::UNSCORED,
+        };
+        let name = r.obj_id.and_then(names).unwrap_or_default();
+        let pose = r.pose.as_ref().map(Pose::from_pose_mm).unwrap_or_default();
+        let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
+        let reason = match &r.status {
+            Status::BadBox(s)
+        | Status::PnpFailed(s)
+        | Status::FeatureFailed(s)
+        | Status::BadInput(s) => s.clone(),
+            _ => String::new(),
+        };
+        let p = r.p_fail.unwrap_or(f64::NAN);
+        out.failures.objects.push(PoseFailure {
+            id: input.id.clone(),
+            class_id: name.clone(),
+            object_id: r.obj_id.unwrap_or(0),
+            bbox,
+            pose_valid: r.pose.is_some(),
+            pose,
+            failure_probability: p,
+            threshold: r.threshold.unwrap_or(f64::NAN),
+            tau_deg,
+            verdict,
+            status: r.status.name().to_string(),
+            reason,
+            keypoints_used: r.keypoints_used as u32,
+            inliers: r.inliers.len() as u32,
+        });
+        let det3 = Detection3D {
+            header: header.clone(),
+            results: vec![ObjectHypothesisWithPose {
+                hypothesis: ObjectHypothesis {
+                    class_id: name.clone(),
+                    score: if verdict == PoseFailure::UNSCORED {
+                        0.0
+                    } else {
+                        1.0 - p
+                    },
+                },
+                pose: PoseWithCovariance {
+                    pose,
+                    ..Default::default()
+                },
+            }],
+            bbox: BoundingBox3D {
+                center: pose,
+                ..Default::default()
+            },
+            id: input.id.clone(),
+        };
+        if verdict == PoseFailure::ACCEPTED {
+            out.accepted.detections.push(det3.clone());
+        } else {
+            out.reestimate.push(ReestimationRequest {
+                header: header.clone(),
+                id: input.id.clone(),
+                class_id: name,
+                object_id: r.obj_id.unwrap_or(0),
+                bbox,
+                pose_valid: r.pose.is_some(),
+                rejected_pose: pose,
+                failure_probability: p,
+                reason: if verdict == PoseFailure::REJECTED {
+                    "predicted_failure".into()
+                } else {
+                    r.status.name().to_string()
+                },
+            });
+        }
+        out.detections_3d.detections.push(det3);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn img(encoding: &str, w: u32, h: u32, step: u32, data: Vec<u8>) -> Image {
+        Image {
+            encoding: encoding.into(),
+            width: w,
+            height: h,
+            step,
+            data,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn encodings_map_to_rgb_with_padded_rows() {
+        // 2x2 bgr8 with 2 bytes of row padding.
+        let bgr = img("bgr8", 2, 2, 8, vec![1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9, 10, 11, 12, 0, 0]);
+        assert_eq!(image_to_rgb(&bgr).unwrap().as_raw(), &[3, 2, 1, 6, 5, 4, 9, 8, 7, 12, 11, 10]);
+        let mono = img("mono8", 2, 1, 2, vec![5, 9]);
+        assert_eq!(image_to_rgb(&mono).unwrap().as_raw(), &[5, 5, 5, 9, 9, 9]);
+        let rgba = img("rgba8", 1, 1, 4, vec![1, 2, 3, 255]);
+        assert_eq!(image_to_rgb(&rgba).unwrap().as_raw(), &[1, 2, 3]);
+    }
+
+    #[test]
+    fn bad_images_are_errors_not_panics() {
+        assert!(matches!(
+            image_to_rgb(&img("yuv422", 2, 2, 4, vec![0; 8])),
+            Err(InputError::Encoding { .. })
+        ));
+        assert!(matches!(
+            image_to_rgb(&img("rgb8", 2, 2, 6, vec![0; 11])),
+            Err(InputError::Size { .. })
+        ));
+        assert!(matches!(
+            image_to_rgb(&img("rgb8", 2, 2, 5, vec![0; 12])),
+            Err(InputError::Size { .. })
+        ));
+        assert!(matches!(
+            image_to_rgb(&img("rgb8", 0, 0, 0, vec![])),
+            Err(InputError::Size { .. })
+        ));
+        let junk = CompressedImage {
+            format: "jpeg".into(),
+            data: vec![0xff, 0xd8, 1, 2],
+            ..Default::default()
+        };
+        assert!(matches!(compressed_to_rgb(&junk), Err(InputError::Compressed { .. })));
+    }
+
+    #[test]
+    fn boxes_round_trip_through_centre_and_size() {
+        let b = [10.5, 20.0, 30.0, 41.0];
+        assert_eq!(BoundingBox2D::from_xywh(b).to_xywh(), b);
+    }
+}

@@ -1,0 +1,111 @@
+//! `metapose_msgs` (the `.msg` files in `msg/`): verdicts, re-estimation requests, ground truth.
+
+use serde::{Deserialize, Serialize};
+
+use super::geometry_msgs::Pose;
+use super::std_msgs::Header;
+use super::vision_msgs::BoundingBox2D;
+
+/// `metapose_msgs/PoseFailure`: the verdict on one object's pose (see `msg/PoseFailure.msg`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PoseFailure {
+    /// Id of the input `Detection2D`.
+    pub id: String,
+    /// Object name ("" if unknown).
+    pub class_id: String,
+    /// BOP object id (0 if unknown).
+    pub object_id: u32,
+    /// Input box, px.
+    pub bbox: BoundingBox2D,
+    /// False when no pose could be estimated.
+    pub pose_valid: bool,
+    /// PnP pose, model → camera, m (identity when not valid).
+    pub pose: Pose,
+    /// Calibrated P(rotation error > `tau_deg`); NaN when unscored.
+    pub failure_probability: f64,
+    /// Decision threshold t*; NaN when there is no detector.
+    pub threshold: f64,
+    /// τ, degrees.
+    pub tau_deg: f64,
+    /// [`PoseFailure::ACCEPTED`], [`PoseFailure::REJECTED`] or [`PoseFailure::UNSCORED`].
+    pub verdict: u8,
+    /// `ok` or the machine-readable reason.
+    pub status: String,
+    /// Human-readable detail of a non-ok status.
+    pub reason: String,
+    /// Keypoints above the confidence threshold given to PnP.
+    pub keypoints_used: u32,
+    /// PnP inliers.
+    pub inliers: u32,
+}
+
+impl PoseFailure {
+    /// Trust the pose.
+    pub const ACCEPTED: u8 = 0;
+    /// Predicted failure.
+    pub const REJECTED: u8 = 1;
+    /// Could not be scored.
+    pub const UNSCORED: u8 = 2;
+}
+
+/// `metapose_msgs/PoseFailureArray`: every object of one image, in input order.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PoseFailureArray {
+    /// The image's header.
+    pub header: Header,
+    /// One per input detection.
+    pub objects: Vec<PoseFailure>,
+    /// Last input received → publication, ms.
+    pub latency_ms: f64,
+}
+
+/// `metapose_msgs/ReestimationRequest`: estimate this object again.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ReestimationRequest {
+    /// The image's header.
+    pub header: Header,
+    /// Id of the input detection.
+    pub id: String,
+    /// Object name.
+    pub class_id: String,
+    /// BOP object id (0 if unknown).
+    pub object_id: u32,
+    /// Where the object was seen, px.
+    pub bbox: BoundingBox2D,
+    /// Whether `rejected_pose` holds a pose.
+    pub pose_valid: bool,
+    /// The rejected pose, m.
+    pub rejected_pose: Pose,
+    /// NaN when unscored.
+    pub failure_probability: f64,
+    /// `predicted_failure` or the status of an unscored object.
+    pub reason: String,
+}
+
+/// `metapose_msgs/ObjectGroundTruth`: one instance's ground truth.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ObjectGroundTruth {
+    /// BOP object id.
+    pub object_id: u32,
+    /// Index in the image's `scene_gt` list.
+    pub instance: u32,
+    /// Model → camera, m.
+    pub pose: Pose,
+    /// Visible fraction.
+    pub visib_fract: f64,
+    /// Box of the visible part, px.
+    pub bbox_visib: BoundingBox2D,
+}
+
+/// `metapose_msgs/GroundTruthArray`: ground truth of one image.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct GroundTruthArray {
+    /// The image's header.
+    pub header: Header,
+    /// BOP scene id.
+    pub scene_id: u32,
+    /// BOP image id.
+    pub im_id: u32,
+    /// Instances.
+    pub objects: Vec<ObjectGroundTruth>,
+}
