@@ -18,6 +18,7 @@ pub mod camera;
 pub mod detector;
 pub mod eval;
 pub mod features;
+pub mod fuzzing;
 pub mod geometry;
 pub mod keypoints;
 pub mod mesh;
@@ -30,6 +31,6 @@ pub mod render;
 #[cfg(feature = "onnx")]
 pub mod replay;
 pub mod ros;
+pub mod sync;
 #[cfg(feature = "render")]
 pub mod synth;
-pub mod sync;

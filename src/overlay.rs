@@ -83,7 +83,8 @@ pub fn draw(img: &mut RgbImage, camera: &Camera, objects: &[OverlayObject<'_>]) 
             line(img, corners[i], corners[(i + 1) % 4], o.colour);
         }
         if let Some(pose) = o.pose {
-            let to_px = |v: Vector3<f64>| camera.project(&(pose.rotation * v + pose.translation_mm));
+            let to_px =
+                |v: Vector3<f64>| camera.project(&(pose.rotation * v + pose.translation_mm));
             if let Some(origin) = to_px(Vector3::zeros()) {
                 let axes = [
                     (Vector3::x(), Rgb([255, 0, 0])),
@@ -143,7 +144,17 @@ mod tests {
         assert_eq!(*img.get_pixel(5, 5), Rgb([0, 255, 255]));
         assert_eq!(*img.get_pixel(60, 40), Rgb([150, 0, 150]));
         // Off-image and non-finite geometry is clipped, not a panic.
-        line(&mut img, Point2::new(-1e9, 0.0), Point2::new(f64::NAN, 3.0), ACCEPTED);
-        line(&mut img, Point2::new(-100.0, -5.0), Point2::new(200.0, 30.0), ACCEPTED);
+        line(
+            &mut img,
+            Point2::new(-1e9, 0.0),
+            Point2::new(f64::NAN, 3.0),
+            ACCEPTED,
+        );
+        line(
+            &mut img,
+            Point2::new(-100.0, -5.0),
+            Point2::new(200.0, 30.0),
+            ACCEPTED,
+        );
     }
 }

@@ -359,11 +359,7 @@ fn forward(
 }
 
 /// Draws overlays and writes the results bag.
-fn write_results(
-    out: &Path,
-    topics: &OutputTopics,
-    rx: Receiver<Written>,
-) -> Result<(), BagError> {
+fn write_results(out: &Path, topics: &OutputTopics, rx: Receiver<Written>) -> Result<(), BagError> {
     let mut bag = BagWriter::create(out, BagOptions::default())?;
     let failures = bag.channel::<PoseFailureArray>(&topics.pose_failures)?;
     let det3 = bag.channel::<Detection3DArray>(&topics.detections_3d)?;
@@ -497,7 +493,8 @@ pub fn replay(
                         camera,
                         detections,
                     } => {
-                        let boxes: Vec<_> = detections.iter().map(|d| d.detection.clone()).collect();
+                        let boxes: Vec<_> =
+                            detections.iter().map(|d| d.detection.clone()).collect();
                         let (w, h) = (image.width() as usize, image.height() as usize);
                         let results = pipeline
                             .process(&Frame {
@@ -514,11 +511,8 @@ pub fn replay(
                                 stamp_ns: header.stamp.to_nanos(),
                                 source,
                             })?;
-                        result.summary.network_s += results
-                            .iter()
-                            .map(|r| r.timings.keypoints_us)
-                            .sum::<f64>()
-                            * 1e-6;
+                        result.summary.network_s +=
+                            results.iter().map(|r| r.timings.keypoints_us).sum::<f64>() * 1e-6;
                         result.summary.frames += 1;
                         let k = camera.intrinsics.to_k();
                         (header, detections, results, Some(camera), Some(image), k)
@@ -546,7 +540,10 @@ pub fn replay(
                                 },
                                 keypoints: r.keypoints.clone(),
                                 pose: r.pose,
-                                axis_mm: r.obj_id.and_then(|id| axis_mm.get(&id).copied()).unwrap_or(50.0),
+                                axis_mm: r
+                                    .obj_id
+                                    .and_then(|id| axis_mm.get(&id).copied())
+                                    .unwrap_or(50.0),
                             })
                             .collect(),
                     )),
@@ -603,7 +600,12 @@ fn bump_u(map: &mut BTreeMap<String, u64>, key: &str) {
     *map.entry(key.to_string()).or_default() += 1;
 }
 
-fn unscored(i: usize, d: &InputDetection, card: &crate::keypoints::ModelCard, status: Status) -> ObjectResult {
+fn unscored(
+    i: usize,
+    d: &InputDetection,
+    card: &crate::keypoints::ModelCard,
+    status: Status,
+) -> ObjectResult {
     ObjectResult {
         detection: i,
         class_id: d.detection.class_id.clone(),
@@ -629,11 +631,10 @@ fn score(
     symmetries: &Symmetries,
 ) {
     for (mut at, d, r) in list {
-        let Some(truth) = d
-            .id
-            .parse::<u32>()
-            .ok()
-            .and_then(|inst| gt.objects.iter().find(|o| o.instance == inst))
+        let Some(truth) =
+            d.id.parse::<u32>()
+                .ok()
+                .and_then(|inst| gt.objects.iter().find(|o| o.instance == inst))
         else {
             tracing::warn!(id = %d.id, "detection has no ground-truth instance; not evaluated");
             continue;

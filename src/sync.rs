@@ -279,7 +279,10 @@ mod tests {
         let ev = s.flush();
         // At the end nothing newer can come: the nearest info (300 ns away, within the age
         // limit) is used.
-        assert!(matches!(ev.as_slice(), [Ev::Frame { stamp_ns: 300, .. }]), "{ev:?}");
+        assert!(
+            matches!(ev.as_slice(), [Ev::Frame { stamp_ns: 300, .. }]),
+            "{ev:?}"
+        );
     }
 
     #[test]

@@ -51,13 +51,30 @@ fn setup() -> &'static Setup {
         std::fs::create_dir_all(&dir).unwrap();
         let data = dir.join("data");
         ok(&[
-            "synth", "--out", data.to_str().unwrap(), "--split", "test", "--scenes", "2",
-            "--images-per-scene", "3", "--seed", "91",
+            "synth",
+            "--out",
+            data.to_str().unwrap(),
+            "--split",
+            "test",
+            "--scenes",
+            "2",
+            "--images-per-scene",
+            "3",
+            "--seed",
+            "91",
         ]);
         let bag = dir.join("own.mcap");
         ok(&[
-            "bag", "from-bop", "--dataset", data.to_str().unwrap(), "--out",
-            bag.to_str().unwrap(), "--box-centre-noise", "0", "--box-scale-noise", "0",
+            "bag",
+            "from-bop",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            bag.to_str().unwrap(),
+            "--box-centre-noise",
+            "0",
+            "--box-scale-noise",
+            "0",
         ]);
         Setup { dir, data, bag }
     })
@@ -109,11 +126,19 @@ fn replay_gives_one_result_per_detection_and_the_eval_report() {
     let out = s.dir.join("results.mcap");
     let report = s.dir.join("report");
     let run = replay(&s.bag, &out, Some(&report));
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
     let inputs = detections_in(&s.bag);
     assert_eq!(inputs.len(), 6, "one detection array per image");
     let results = failures(&out);
-    assert_eq!(results.len(), inputs.len(), "one PoseFailureArray per frame");
+    assert_eq!(
+        results.len(),
+        inputs.len(),
+        "one PoseFailureArray per frame"
+    );
     for (i, r) in inputs.iter().zip(&results) {
         assert_eq!(i.header, r.header, "outputs copy the image header");
         let ids: Vec<&str> = i.detections.iter().map(|d| d.id.as_str()).collect();
@@ -152,7 +177,11 @@ fn a_truncated_bag_keeps_every_result_before_the_cut_and_fails_clearly() {
     assert!(err.contains("damaged"), "{err}");
     assert!(err.contains("frames before it"), "{err}");
     let kept = failures(&out);
-    assert!(!kept.is_empty() && kept.len() < 6, "kept {} frames", kept.len());
+    assert!(
+        !kept.is_empty() && kept.len() < 6,
+        "kept {} frames",
+        kept.len()
+    );
     let summary: Value = serde_json::from_str(String::from_utf8_lossy(&run.stdout).trim()).unwrap();
     assert!(summary["damage"].as_str().unwrap().contains("after"));
 }
@@ -164,7 +193,13 @@ fn rosbags_bag_replays_like_our_own_and_results_read_back_in_both_peers() {
     let _ = std::fs::remove_dir_all(&peer_dir);
     common::python_peer(
         "bag_peer.py",
-        &["write", "--dataset", s.data.to_str().unwrap(), "--out", peer_dir.to_str().unwrap()],
+        &[
+            "write",
+            "--dataset",
+            s.data.to_str().unwrap(),
+            "--out",
+            peer_dir.to_str().unwrap(),
+        ],
         b"",
     );
     let peer_bag = std::fs::read_dir(&peer_dir)
@@ -176,13 +211,25 @@ fn rosbags_bag_replays_like_our_own_and_results_read_back_in_both_peers() {
     let theirs = s.dir.join("theirs-results.mcap");
     for (input, out) in [(&s.bag, &ours), (&peer_bag, &theirs)] {
         let run = replay(input, out, None);
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
     }
     let (a, b) = (failures(&ours), failures(&theirs));
     assert_eq!(a.len(), 6);
-    assert_eq!(format!("{a:?}"), format!("{b:?}"), "same frames, same results");
+    assert_eq!(
+        format!("{a:?}"),
+        format!("{b:?}"),
+        "same frames, same results"
+    );
 
-    let read = common::python_peer("bag_peer.py", &["read", "--bag", ours.to_str().unwrap()], b"");
+    let read = common::python_peer(
+        "bag_peer.py",
+        &["read", "--bag", ours.to_str().unwrap()],
+        b"",
+    );
     let v: Value = serde_json::from_str(&read).unwrap();
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     for m in BagReader::open(&ours).unwrap() {
@@ -197,7 +244,11 @@ fn rosbags_bag_replays_like_our_own_and_results_read_back_in_both_peers() {
         assert_eq!(fa["type"], "metapose_msgs/msg/PoseFailureArray");
         for (ours, theirs) in a.iter().zip(fa["failures"].as_array().unwrap()) {
             assert_eq!(theirs["stamp"].as_u64(), Some(ours.header.stamp.to_nanos()));
-            for (o, t) in ours.objects.iter().zip(theirs["objects"].as_array().unwrap()) {
+            for (o, t) in ours
+                .objects
+                .iter()
+                .zip(theirs["objects"].as_array().unwrap())
+            {
                 assert_eq!(t["id"], o.id.as_str(), "{peer}");
                 assert_eq!(t["verdict"].as_u64(), Some(u64::from(o.verdict)), "{peer}");
                 assert_eq!(t["status"], o.status.as_str(), "{peer}");
@@ -213,5 +264,130 @@ fn rosbags_bag_replays_like_our_own_and_results_read_back_in_both_peers() {
         v["rosbags"]["/metapose/overlay/compressed"]["decoded_jpegs"].as_u64(),
         Some(6),
         "overlays decode in OpenCV"
+    );
+}
+
+#[test]
+fn bad_inputs_leave_as_unscored_results_with_reasons_and_are_counted() {
+    use metapose::bag::{BagOptions, BagWriter};
+    use metapose::ros::msgs::builtin_interfaces::Time;
+    use metapose::ros::msgs::sensor_msgs::{CameraInfo, Image};
+    use metapose::ros::msgs::std_msgs::Header;
+    use metapose::ros::msgs::vision_msgs::{
+        BoundingBox2D, Detection2D, ObjectHypothesis, ObjectHypothesisWithPose,
+    };
+    let s = setup();
+    let path = s.dir.join("bad-inputs.mcap");
+    let mut w = BagWriter::create(&path, BagOptions::default()).unwrap();
+    let img_ch = w.channel::<Image>("/camera/image_raw").unwrap();
+    let info_ch = w.channel::<CameraInfo>("/camera/camera_info").unwrap();
+    let det_ch = w.channel::<Detection2DArray>("/detections").unwrap();
+    let header = |t: u64| Header {
+        stamp: Time::from_nanos(t),
+        frame_id: "cam".into(),
+    };
+    let image = |t: u64, encoding: &str| Image {
+        header: header(t),
+        height: 96,
+        width: 128,
+        encoding: encoding.into(),
+        is_bigendian: 0,
+        step: 128 * 3,
+        data: (0..128 * 96 * 3).map(|i| (i % 251) as u8).collect(),
+    };
+    let info = |t: u64| CameraInfo {
+        header: header(t),
+        height: 96,
+        width: 128,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [100.0, 0.0, 64.0, 0.0, 100.0, 48.0, 0.0, 0.0, 1.0],
+        ..Default::default()
+    };
+    let dets = |t: u64, class: &str| Detection2DArray {
+        header: header(t),
+        detections: vec![Detection2D {
+            header: header(t),
+            results: vec![ObjectHypothesisWithPose {
+                hypothesis: ObjectHypothesis {
+                    class_id: class.into(),
+                    score: 0.9,
+                },
+                ..Default::default()
+            }],
+            bbox: BoundingBox2D::from_xywh([30.0, 20.0, 40.0, 30.0]),
+            id: format!("d{t}"),
+        }],
+    };
+    let s1 = 1_000_000_000;
+    // 1: a good frame. 2: an image in an encoding metapose does not read.
+    // 3: a frame 5 s after the last camera info. 4: detections whose image never comes.
+    // 5: a detections payload that is not CDR at all. 6: an object the network does not know.
+    w.write(img_ch, s1, &image(s1, "rgb8")).unwrap();
+    w.write(info_ch, s1, &info(s1)).unwrap();
+    w.write(det_ch, s1, &dets(s1, "1")).unwrap();
+    let s2 = 2 * s1;
+    w.write(img_ch, s2, &image(s2, "yuv422")).unwrap();
+    w.write(info_ch, s2, &info(s2)).unwrap();
+    w.write(det_ch, s2, &dets(s2, "2")).unwrap();
+    let s3 = 8 * s1;
+    w.write(img_ch, s3, &image(s3, "rgb8")).unwrap();
+    w.write(det_ch, s3, &dets(s3, "3")).unwrap();
+    let s4 = 9 * s1;
+    w.write(det_ch, s4, &dets(s4, "4")).unwrap();
+    w.write_payload(det_ch, s4 + 1, &[0, 1, 0, 0, 0xff, 0xff, 0xff, 0x7f])
+        .unwrap();
+    let s5 = 10 * s1;
+    w.write(img_ch, s5, &image(s5, "rgb8")).unwrap();
+    w.write(info_ch, s5, &info(s5)).unwrap();
+    w.write(det_ch, s5, &dets(s5, "no_such_object")).unwrap();
+    w.finish().unwrap();
+
+    let out = s.dir.join("bad-inputs-results.mcap");
+    let run = replay(&path, &out, None);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let summary: Value = serde_json::from_str(String::from_utf8_lossy(&run.stdout).trim()).unwrap();
+    assert_eq!(
+        summary["skipped"]["bad_message:/detections"], 1,
+        "{summary}"
+    );
+    assert_eq!(
+        summary["detections"], 5,
+        "every detection array that decodes: {summary}"
+    );
+    let mut by_id: BTreeMap<String, (String, u8)> = BTreeMap::new();
+    for arr in failures(&out) {
+        for o in arr.objects {
+            by_id.insert(
+                o.id.clone(),
+                (o.status.clone() + " " + &o.reason, o.verdict),
+            );
+        }
+    }
+    let status = |t: u64| by_id[&format!("d{t}")].0.clone();
+    assert!(!status(s1).starts_with("bad_input"), "{}", status(s1));
+    assert!(
+        status(s2).starts_with("bad_input bad_image"),
+        "{}",
+        status(s2)
+    );
+    assert!(
+        status(s3).starts_with("bad_input no_camera_info"),
+        "{}",
+        status(s3)
+    );
+    assert!(
+        status(s4).starts_with("bad_input no_image"),
+        "{}",
+        status(s4)
+    );
+    assert!(status(s5).starts_with("unknown_object"), "{}", status(s5));
+    assert!(
+        by_id.values().all(|(_, v)| *v == 2),
+        "no detectors here: all unscored"
     );
 }

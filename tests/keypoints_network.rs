@@ -214,3 +214,78 @@ fn model_that_does_not_match_its_card_is_rejected() {
     assert!(err.to_string().contains("keypoints.yaml"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The shipped, trained network (`models/keypoints.onnx`) on a real crop of the testbed: Rust
+/// (crop + ort + decode) gives the keypoints that Python (numpy crop + onnxruntime + decode,
+/// `train/reference_heatmaps.py`) wrote into `tests/fixtures/keypoints_model/meta.json`.
+#[test]
+fn trained_model_gives_pythons_keypoints_on_a_real_crop() {
+    let fixture = common::repo().join("tests/fixtures/keypoints_model");
+    let meta: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("meta.json")).unwrap()).unwrap();
+    let model = common::repo().join("models/keypoints.onnx");
+    assert!(model.exists(), "models/keypoints.onnx is committed");
+    let sha = sha256_hex_of(&model);
+    assert_eq!(
+        meta["model_sha256"].as_str().unwrap(),
+        sha,
+        "fixture made from another model: rerun train/finish.sh"
+    );
+    let mut net = KeypointNetwork::load(&common::repo().join("models/keypoints.yaml"), 2).unwrap();
+    let img = image::open(fixture.join("source.png")).unwrap().to_rgb8();
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let view = RgbView {
+        width: w,
+        height: h,
+        stride: 3 * w,
+        data: img.as_raw(),
+    };
+    let b: Vec<f64> = meta["box"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let object = net.object_index(meta["name"].as_str().unwrap()).unwrap();
+    let pred = net
+        .predict(
+            &view,
+            &[CropRequest {
+                object,
+                bbox_px: [b[0], b[1], b[2], b[3]],
+            }],
+        )
+        .unwrap()
+        .remove(0);
+    let want = meta["keypoints_uvs"].as_array().unwrap();
+    assert_eq!(want.len(), pred.keypoints_px.len());
+    let (mut dpx, mut ds) = (0.0f64, 0.0f64);
+    for ((p, s), w) in pred.keypoints_px.iter().zip(&pred.confidences).zip(want) {
+        let w: Vec<f64> = w
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        dpx = dpx.max((p.x - w[0]).abs()).max((p.y - w[1]).abs());
+        ds = ds.max((s - w[2]).abs());
+    }
+    println!("trained model, real crop: max keypoint difference {dpx:.2e} px, confidence {ds:.2e}");
+    assert!(
+        dpx <= 1e-3 && ds <= 1e-4,
+        "Rust and Python disagree: {dpx} px, {ds}"
+    );
+}
+
+/// SHA-256 of a file, by Python's hashlib (the same digest the fixture recorded).
+fn sha256_hex_of(path: &std::path::Path) -> String {
+    let out = std::process::Command::new(common::python())
+        .args([
+            "-c",
+            "import hashlib,sys; print(hashlib.sha256(open(sys.argv[1],'rb').read()).hexdigest())",
+        ])
+        .arg(path)
+        .output()
+        .expect("python runs");
+    String::from_utf8(out.stdout).unwrap().trim().to_string()
+}

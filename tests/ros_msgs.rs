@@ -5,7 +5,9 @@
 
 use metapose::ros::msgs::builtin_interfaces::Time;
 use metapose::ros::msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
-use metapose::ros::msgs::geometry_msgs::{Covariance, Point, Pose, PoseWithCovariance, Quaternion, Vector3};
+use metapose::ros::msgs::geometry_msgs::{
+    Covariance, Point, Pose, PoseWithCovariance, Quaternion, Vector3,
+};
 use metapose::ros::msgs::metapose_msgs::{
     GroundTruthArray, ObjectGroundTruth, PoseFailure, PoseFailureArray, ReestimationRequest,
 };
@@ -47,7 +49,10 @@ fn pose(k: f64) -> Pose {
 fn bbox() -> BoundingBox2D {
     BoundingBox2D {
         center: Pose2D {
-            position: Point2D { x: 320.5, y: 240.25 },
+            position: Point2D {
+                x: 320.5,
+                y: 240.25,
+            },
             theta: 0.125,
         },
         size_x: 64.0,
@@ -77,9 +82,14 @@ fn check<T: RosMessage + PartialEq + std::fmt::Debug>(sample: &T) {
     let back: T = decode(&bytes).unwrap_or_else(|e| panic!("{}: {e}", T::TYPE_NAME));
     assert_eq!(&back, sample, "{} round trip", T::TYPE_NAME);
     let expected = serde_json::to_value(sample).unwrap();
-    let by_definition = decode_json(&Registry::known(), T::TYPE_NAME, &bytes)
+    let by_definition = decode_json(Registry::known(), T::TYPE_NAME, &bytes)
         .unwrap_or_else(|e| panic!("{} by its .msg: {e}", T::TYPE_NAME));
-    assert_eq!(by_definition, expected, "{}: struct and .msg disagree", T::TYPE_NAME);
+    assert_eq!(
+        by_definition,
+        expected,
+        "{}: struct and .msg disagree",
+        T::TYPE_NAME
+    );
     let from_bag = Registry::from_schema_text(T::TYPE_NAME, &T::schema_text()).unwrap();
     assert_eq!(
         decode_json(&from_bag, T::TYPE_NAME, &bytes).unwrap(),
@@ -114,7 +124,9 @@ fn std_and_sensor_messages_match_their_definitions() {
         d: vec![0.1, -0.2, 0.001, 0.002, 0.03],
         k: [572.4, 0.0, 325.2, 0.0, 573.5, 242.0, 0.0, 0.0, 1.0],
         r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [572.4, 0.0, 325.2, 1.5, 0.0, 573.5, 242.0, 2.5, 0.0, 0.0, 1.0, 3.5],
+        p: [
+            572.4, 0.0, 325.2, 1.5, 0.0, 573.5, 242.0, 2.5, 0.0, 0.0, 1.0, 3.5,
+        ],
         binning_x: 2,
         binning_y: 3,
         roi: RegionOfInterest {

@@ -242,7 +242,10 @@ fn ground_truth(frame: &BopFrame, header: &Header) -> GroundTruthArray {
             .map(|gt| {
                 let (visib, bbox) = gt.info.as_ref().map_or((0.0, [0.0; 4]), |i| {
                     let b = i.bbox_visib;
-                    (i.visib_fract, [b[0] as f64, b[1] as f64, b[2] as f64, b[3] as f64])
+                    (
+                        i.visib_fract,
+                        [b[0] as f64, b[1] as f64, b[2] as f64, b[3] as f64],
+                    )
                 });
                 ObjectGroundTruth {
                     object_id: gt.obj_id,

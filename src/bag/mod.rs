@@ -85,11 +85,26 @@ impl std::fmt::Debug for BagWriter {
     }
 }
 
+/// Chunk compression of a new bag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BagCompression {
+    /// Uncompressed chunks (rosbag2's default).
+    None,
+    /// zstd (what `ros2 bag record --compression-format zstd` writes).
+    Zstd,
+    /// lz4.
+    Lz4,
+}
+
 /// Options of a new bag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BagOptions {
-    /// zstd-compress chunks (rosbag2's default is none; Foxglove reads both).
-    pub compress: bool,
+    /// Chunk compression (Foxglove and rosbag2 read all three).
+    pub compression: BagCompression,
+    /// Group messages into chunks (otherwise each record stands alone).
+    pub chunked: bool,
+    /// Write message/chunk indexes and the summary section (seekable readers use them).
+    pub indexed: bool,
     /// Target uncompressed chunk size, bytes.
     pub chunk_bytes: u64,
 }
@@ -97,7 +112,9 @@ pub struct BagOptions {
 impl Default for BagOptions {
     fn default() -> Self {
         Self {
-            compress: true,
+            compression: BagCompression::Zstd,
+            chunked: true,
+            indexed: true,
             chunk_bytes: 4 << 20,
         }
     }
@@ -113,11 +130,22 @@ impl BagWriter {
             path: path.to_path_buf(),
             source,
         })?;
+        let compression = match options.compression {
+            BagCompression::None => None,
+            BagCompression::Zstd => Some(mcap::Compression::Zstd),
+            BagCompression::Lz4 => Some(mcap::Compression::Lz4),
+        };
         let inner = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("metapose/", env!("CARGO_PKG_VERSION")))
-            .compression(options.compress.then_some(mcap::Compression::Zstd))
+            .compression(compression)
+            .use_chunks(options.chunked)
             .chunk_size(Some(options.chunk_bytes))
+            .emit_message_indexes(options.indexed)
+            .emit_chunk_indexes(options.indexed)
+            .emit_summary_records(options.indexed)
+            .emit_summary_offsets(options.indexed)
+            .emit_statistics(options.indexed)
             .create(BufWriter::new(file))
             .map_err(|e| BagError::Write {
                 path: path.to_path_buf(),
@@ -156,16 +184,13 @@ impl BagWriter {
             .inner
             .add_schema(T::TYPE_NAME, "ros2msg", T::schema_text().as_bytes())
             .map_err(|e| self.write_error(e))?;
-        let metadata = BTreeMap::from([(
-            "offered_qos_profiles".to_string(),
-            RELIABLE_QOS.to_string(),
-        )]);
+        let metadata =
+            BTreeMap::from([("offered_qos_profiles".to_string(), RELIABLE_QOS.to_string())]);
         let id = self
             .inner
             .add_channel(schema, topic, "cdr", &metadata)
             .map_err(|e| self.write_error(e))?;
-        self.channels
-            .insert(topic.to_string(), (id, T::TYPE_NAME));
+        self.channels.insert(topic.to_string(), (id, T::TYPE_NAME));
         Ok(ChannelId(id))
     }
 
@@ -293,7 +318,10 @@ impl BagReader {
             path: path.to_path_buf(),
             source,
         })?;
-        Ok(Self::from_reader(path, BufReader::with_capacity(1 << 20, file)))
+        Ok(Self::from_reader(
+            path,
+            BufReader::with_capacity(1 << 20, file),
+        ))
     }
 }
 
@@ -340,11 +368,7 @@ impl<R: Read> Iterator for BagReader<R> {
                 let ch = &m.channel;
                 let info = self.channels.entry(ch.id).or_insert_with(|| ChannelInfo {
                     topic: ch.topic.as_str().into(),
-                    type_name: ch
-                        .schema
-                        .as_ref()
-                        .map_or("", |s| s.name.as_str())
-                        .into(),
+                    type_name: ch.schema.as_ref().map_or("", |s| s.name.as_str()).into(),
                     schema: ch.schema.as_ref().map_or(&[][..], |s| &s.data[..]).into(),
                     encoding: ch.message_encoding.as_str().into(),
                 });
@@ -368,5 +392,122 @@ impl<R: Read> Iterator for BagReader<R> {
                 }))
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ros::msgs::builtin_interfaces::Time;
+    use crate::ros::msgs::sensor_msgs::Image;
+    use crate::ros::msgs::std_msgs::Header;
+    use crate::ros::msgs::vision_msgs::Detection2DArray;
+
+    fn image(i: u32) -> Image {
+        Image {
+            header: Header {
+                stamp: Time::from_nanos(u64::from(i) * 1_000),
+                frame_id: "cam".into(),
+            },
+            height: 4,
+            width: 4,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 12,
+            data: (0..48).map(|v| (v as u32 * 7 + i) as u8).collect(),
+        }
+    }
+
+    fn write(path: &Path, options: BagOptions, n: u32) {
+        let mut bag = BagWriter::create(path, options).unwrap();
+        let img = bag.channel::<Image>("/image").unwrap();
+        let det = bag.channel::<Detection2DArray>("/detections").unwrap();
+        assert_eq!(bag.channel::<Image>("/image").unwrap(), img);
+        assert!(bag.channel::<Detection2DArray>("/image").is_err());
+        for i in 0..n {
+            bag.write(img, u64::from(i) * 1_000, &image(i)).unwrap();
+            bag.write(det, u64::from(i) * 1_000, &Detection2DArray::default())
+                .unwrap();
+        }
+        bag.finish().unwrap();
+    }
+
+    #[test]
+    fn every_layout_and_compression_reads_back() {
+        let dir = std::env::temp_dir().join(format!("metapose-bagfmt-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for compression in [
+            BagCompression::None,
+            BagCompression::Zstd,
+            BagCompression::Lz4,
+        ] {
+            for (chunked, indexed) in [(true, true), (true, false), (false, true), (false, false)] {
+                let path = dir.join(format!("{compression:?}-{chunked}-{indexed}.mcap"));
+                let options = BagOptions {
+                    compression,
+                    chunked,
+                    indexed,
+                    chunk_bytes: 256,
+                };
+                write(&path, options, 20);
+                let msgs: Vec<BagMessage> = BagReader::open(&path)
+                    .unwrap()
+                    .map(|m| m.unwrap())
+                    .collect();
+                assert_eq!(msgs.len(), 40, "{options:?}");
+                assert_eq!(&*msgs[2].type_name, "sensor_msgs/msg/Image");
+                assert_eq!(msgs[2].decode::<Image>().unwrap(), image(1));
+                assert!(msgs[3].decode::<Image>().is_err(), "type is checked");
+                let schema = String::from_utf8(msgs[0].schema.to_vec()).unwrap();
+                assert!(schema.contains("MSG: std_msgs/Header"));
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_truncated_bag_yields_its_valid_prefix_then_says_where_it_stopped() {
+        let dir = std::env::temp_dir().join(format!("metapose-bagcut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("full.mcap");
+        write(
+            &path,
+            BagOptions {
+                chunk_bytes: 512,
+                ..Default::default()
+            },
+            50,
+        );
+        let bytes = std::fs::read(&path).unwrap();
+        for frac in [0.3, 0.7, 0.95] {
+            let cut = (bytes.len() as f64 * frac) as usize;
+            let r =
+                BagReader::from_reader(Path::new("cut.mcap"), std::io::Cursor::new(&bytes[..cut]));
+            let all: Vec<_> = r.collect();
+            let (good, bad): (Vec<_>, Vec<_>) = all.into_iter().partition(Result::is_ok);
+            assert_eq!(bad.len(), 1, "exactly one error, at the end");
+            // A cut inside the summary section keeps every message; one in the data, a prefix.
+            assert!(
+                !good.is_empty() && good.len() <= 100,
+                "{frac}: {} good",
+                good.len()
+            );
+            if frac < 0.5 {
+                assert!(good.len() < 100, "{frac}: {} good", good.len());
+            }
+            match &bad[0] {
+                Err(BagError::Damaged {
+                    messages, offset, ..
+                }) => {
+                    assert_eq!(*messages as usize, good.len());
+                    assert!(*offset as usize <= cut);
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+        // Garbage is an error, not a panic.
+        let junk = BagReader::from_reader(Path::new("junk"), std::io::Cursor::new(vec![7u8; 100]));
+        assert_eq!(junk.filter(Result::is_err).count(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -77,4 +77,3 @@ pub fn simulated_boxes(frame: &BopFrame, noise: Option<&BoxNoise>) -> Vec<Simula
     }
     out
 }
-

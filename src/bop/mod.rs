@@ -20,8 +20,8 @@
 //! Poses are model → camera (`x_cam = R · x_model + t`, mm); pixels follow the OpenCV/BOP
 //! convention (centre of the top-left pixel is (0, 0)).
 
-mod image_io;
 pub mod boxes;
+mod image_io;
 pub mod json;
 mod reader;
 mod types;

@@ -4,6 +4,6 @@ pub mod bag;
 pub mod eval;
 pub mod metrics;
 pub mod pnp;
+pub mod replay;
 pub mod synth;
 pub mod train_detectors;
-pub mod replay;

@@ -20,7 +20,8 @@ pub struct Args {
     /// The results bag to write.
     #[arg(long)]
     out: PathBuf,
-    /// BOP dataset root of the bag's frames (its models_info.json gives the symmetries).
+    /// BOP dataset root of the bag's frames: its `models/models_info.json` gives the object
+    /// symmetries (default: the shipped `models/models_info.json`).
     #[arg(long)]
     dataset: Option<PathBuf>,
     /// Write report.json / report.md / records.jsonl / plots here (needs ground truth in the bag).
@@ -87,9 +88,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         tracing::warn!(dir = %args.detectors.display(), "no detectors: every object is unscored (no_detector)");
     }
-    let symmetries = match &args.dataset {
-        Some(d) => Symmetries::from_models_info(&read_models_info(&d.join("models/models_info.json"))?),
-        None => Symmetries::default(),
+    let info = match &args.dataset {
+        Some(d) => d.join("models/models_info.json"),
+        None => PathBuf::from("models/models_info.json"),
+    };
+    let symmetries = if info.exists() {
+        Symmetries::from_models_info(&read_models_info(&info)?)
+    } else {
+        tracing::warn!(path = %info.display(), "no models_info.json: symmetry-aware errors equal plain ones");
+        Symmetries::default()
     };
     let mut options = ReplayOptions {
         overlays: !args.no_overlays,
@@ -106,11 +113,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("input bag {}", args.bag.display()))?
         .len();
     let bar = indicatif::ProgressBar::new_spinner().with_style(
-        indicatif::ProgressStyle::with_template("{spinner} {pos} messages {per_sec} {elapsed} {msg}")
-            .expect("valid template"),
+        indicatif::ProgressStyle::with_template(
+            "{spinner} {pos} messages {per_sec} {elapsed} {msg}",
+        )
+        .expect("valid template"),
     );
     bar.set_message(format!("{} MB", total >> 20));
-    let out = replay(&args.bag, &args.out, &mut pipeline, &options, |n| bar.set_position(n))?;
+    let out = replay(&args.bag, &args.out, &mut pipeline, &options, |n| {
+        bar.set_position(n)
+    })?;
     bar.finish_and_clear();
     let s = &out.summary;
     eprintln!(
@@ -123,7 +134,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         s.frames as f64 / s.wall_s.max(1e-9),
         s.network_s
     );
-    println!("{}", serde_json::to_string(&s)?);
+    let mut line = serde_json::to_value(s)?;
+    if let Some(mb) = peak_rss_mb() {
+        line["peak_rss_mb"] = serde_json::json!(mb);
+    }
+    println!("{line}");
     if let Some(dir) = &args.report {
         let mut records = out.records;
         if records.is_empty() {
@@ -152,4 +167,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// Peak resident set size of this process, MB (Linux `VmHWM`), when known.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let kb: f64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
 }

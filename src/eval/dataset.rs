@@ -7,16 +7,16 @@
 use std::collections::BTreeMap;
 
 use super::records::Record;
-pub use crate::bop::boxes::BoxNoise;
 use crate::bop::boxes::simulated_boxes;
+pub use crate::bop::boxes::BoxNoise;
 use crate::bop::{BopDataset, BopError, BopFrame, ModelInfo, ReadOptions};
 use crate::camera::Camera;
+use crate::geometry::Pose;
 use crate::geometry::{
     rotation_error_deg, rotation_error_sym_deg, symmetry_transforms, translation_error_mm,
     ContinuousSymmetry, Symmetry, CONTINUOUS_SYMMETRY_STEP_RAD,
 };
 use crate::keypoints::RgbView;
-use crate::geometry::Pose;
 use crate::pipeline::{Detection2D, Frame, ObjectResult, Pipeline, Status};
 
 /// What [`run_dataset`] needs besides the pipeline.

@@ -7,7 +7,10 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;
 
-use super::analysis::{by_visibility, sample_efficiency_all, visibility_markdown, EfficiencySettings};
+use super::accuracy::{accuracy_by_occlusion, accuracy_markdown};
+use super::analysis::{
+    by_visibility, sample_efficiency_all, visibility_markdown, EfficiencySettings,
+};
 use super::plots::{plots_markdown, write_plots};
 use super::records::{write_records, Record};
 use super::report::{evaluate, markdown, ProtocolSettings, Report};
@@ -82,12 +85,15 @@ pub fn write_report_folder(
     );
     let files = write_plots(dir, records, &report, &report.sample_efficiency)
         .map_err(|e| FolderError::Other(format!("plots: {e}")))?;
+    let accuracy = accuracy_by_occlusion(records, model_keypoints);
     let md = format!(
-        "{}\n{}\n{}",
+        "{}\n{}\n{}\n{}",
         markdown(&report),
+        accuracy_markdown(&accuracy),
         visibility_markdown(&report.visibility),
         plots_markdown(dir, &files)
     );
+    report.accuracy = accuracy;
     let json = serde_json::to_string_pretty(&report)
         .map_err(|e| FolderError::Other(format!("report.json: {e}")))?;
     let path = dir.join("report.json");

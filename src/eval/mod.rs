@@ -1,6 +1,7 @@
 //! Evaluation of failure detectors: metrics (scikit-learn-exact), the paper's reverse k-fold
 //! protocol, the report, the analyses behind its plots and tables, and the plots.
 
+pub mod accuracy;
 pub mod analysis;
 #[cfg(feature = "onnx")]
 pub mod dataset;

@@ -966,6 +966,7 @@ mod tests {
                 .collect(),
             timing_us: BTreeMap::new(),
             visibility: Vec::new(),
+            accuracy: Vec::new(),
             sample_efficiency: Vec::new(),
         }
     }

@@ -81,6 +81,8 @@ pub struct Report {
     /// Failure rate and detector AUROC per occlusion bin, per τ (the paper's occlusion table).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub visibility: Vec<super::analysis::VisibilityTable>,
+    /// Keypoint and pose accuracy per occlusion bin (five bins, then all).
+    pub accuracy: Vec<super::accuracy::AccuracyBin>,
     /// AUROC against the number of training samples per object.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub sample_efficiency: Vec<super::analysis::SampleEfficiency>,
@@ -201,6 +203,7 @@ pub fn evaluate(
         results,
         timing_us,
         visibility: Vec::new(),
+        accuracy: Vec::new(),
         sample_efficiency: Vec::new(),
     }
 }

@@ -221,9 +221,9 @@ pub fn frame_outputs(
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
         let reason = match &r.status {
             Status::BadBox(s)
-        | Status::PnpFailed(s)
-        | Status::FeatureFailed(s)
-        | Status::BadInput(s) => s.clone(),
+            | Status::PnpFailed(s)
+            | Status::FeatureFailed(s)
+            | Status::BadInput(s) => s.clone(),
             _ => String::new(),
         };
         let p = r.p_fail.unwrap_or(f64::NAN);
@@ -307,8 +307,17 @@ mod tests {
     #[test]
     fn encodings_map_to_rgb_with_padded_rows() {
         // 2x2 bgr8 with 2 bytes of row padding.
-        let bgr = img("bgr8", 2, 2, 8, vec![1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9, 10, 11, 12, 0, 0]);
-        assert_eq!(image_to_rgb(&bgr).unwrap().as_raw(), &[3, 2, 1, 6, 5, 4, 9, 8, 7, 12, 11, 10]);
+        let bgr = img(
+            "bgr8",
+            2,
+            2,
+            8,
+            vec![1, 2, 3, 4, 5, 6, 0, 0, 7, 8, 9, 10, 11, 12, 0, 0],
+        );
+        assert_eq!(
+            image_to_rgb(&bgr).unwrap().as_raw(),
+            &[3, 2, 1, 6, 5, 4, 9, 8, 7, 12, 11, 10]
+        );
         let mono = img("mono8", 2, 1, 2, vec![5, 9]);
         assert_eq!(image_to_rgb(&mono).unwrap().as_raw(), &[5, 5, 5, 9, 9, 9]);
         let rgba = img("rgba8", 1, 1, 4, vec![1, 2, 3, 255]);
@@ -338,7 +347,10 @@ mod tests {
             data: vec![0xff, 0xd8, 1, 2],
             ..Default::default()
         };
-        assert!(matches!(compressed_to_rgb(&junk), Err(InputError::Compressed { .. })));
+        assert!(matches!(
+            compressed_to_rgb(&junk),
+            Err(InputError::Compressed { .. })
+        ));
     }
 
     #[test]

@@ -110,10 +110,7 @@ mod tests {
     #[test]
     fn header_bytes_are_rosbag2_cdr() {
         let h = Header {
-            stamp: Time {
-                sec: 1,
-                nanosec: 2,
-            },
+            stamp: Time { sec: 1, nanosec: 2 },
             frame_id: "cam".into(),
         };
         let bytes = encode(&h);

@@ -344,14 +344,19 @@ pub struct Registry {
 }
 
 impl Registry {
-    /// Every known definition.
-    pub fn known() -> Self {
-        let mut r = Self::default();
-        for (name, text) in DEFINITIONS {
-            r.defs
-                .insert(name.to_string(), parse(name, text).expect("embedded definitions parse"));
-        }
-        r
+    /// Every known definition (parsed once, on first use).
+    pub fn known() -> &'static Self {
+        static KNOWN: std::sync::OnceLock<Registry> = std::sync::OnceLock::new();
+        KNOWN.get_or_init(|| {
+            let mut r = Registry::default();
+            for (name, text) in DEFINITIONS {
+                r.defs.insert(
+                    name.to_string(),
+                    parse(name, text).expect("embedded definitions parse"),
+                );
+            }
+            r
+        })
     }
 
     /// The definitions in a rosbag2 schema text: `name`'s own, then each `MSG: pkg/Type` part.
@@ -402,7 +407,7 @@ pub fn schema_text(name: &str) -> Result<String, SchemaError> {
     let name = canonical(name);
     let registry = Registry::known();
     let mut order = Vec::new();
-    collect_dependencies(&registry, &name, &mut order)?;
+    collect_dependencies(registry, &name, &mut order)?;
     let own = definition(&name).ok_or_else(|| SchemaError::UnknownType { name: name.clone() })?;
     let mut text = own.trim_end().to_string();
     text.push('\n');
@@ -506,7 +511,10 @@ pub fn decode_json(
         return Err(SchemaError::Invalid {
             at: c.at,
             field: String::new(),
-            why: format!("{} bytes left over after the last field", c.body.len() - c.at),
+            why: format!(
+                "{} bytes left over after the last field",
+                c.body.len() - c.at
+            ),
         });
     }
     Ok(v)
@@ -619,27 +627,54 @@ mod tests {
 
     #[test]
     fn camera_info_fields_and_arities() {
-        let def = parse("sensor_msgs/msg/CameraInfo", definition("sensor_msgs/CameraInfo").unwrap())
-            .unwrap();
+        let def = parse(
+            "sensor_msgs/msg/CameraInfo",
+            definition("sensor_msgs/CameraInfo").unwrap(),
+        )
+        .unwrap();
         let names: Vec<&str> = def.fields.iter().map(|f| f.name.as_str()).collect();
         assert_eq!(
             names,
-            ["header", "height", "width", "distortion_model", "d", "k", "r", "p", "binning_x", "binning_y", "roi"]
+            [
+                "header",
+                "height",
+                "width",
+                "distortion_model",
+                "d",
+                "k",
+                "r",
+                "p",
+                "binning_x",
+                "binning_y",
+                "roi"
+            ]
         );
         assert_eq!(def.fields[4].arity, Arity::Sequence);
         assert_eq!(def.fields[7].arity, Arity::Fixed(12));
-        assert_eq!(def.fields[10].base, BaseType::Message("sensor_msgs/RegionOfInterest".into()));
-        assert_eq!(def.fields[0].base, BaseType::Message("std_msgs/Header".into()));
+        assert_eq!(
+            def.fields[10].base,
+            BaseType::Message("sensor_msgs/RegionOfInterest".into())
+        );
+        assert_eq!(
+            def.fields[0].base,
+            BaseType::Message("std_msgs/Header".into())
+        );
     }
 
     #[test]
     fn constants_and_defaults_are_not_fields() {
-        let s = parse("diagnostic_msgs/DiagnosticStatus", definition("diagnostic_msgs/DiagnosticStatus").unwrap())
-            .unwrap();
+        let s = parse(
+            "diagnostic_msgs/DiagnosticStatus",
+            definition("diagnostic_msgs/DiagnosticStatus").unwrap(),
+        )
+        .unwrap();
         assert_eq!(s.constants.len(), 4);
         assert_eq!(s.fields[0].name, "level");
-        let q = parse("geometry_msgs/Quaternion", definition("geometry_msgs/Quaternion").unwrap())
-            .unwrap();
+        let q = parse(
+            "geometry_msgs/Quaternion",
+            definition("geometry_msgs/Quaternion").unwrap(),
+        )
+        .unwrap();
         assert_eq!(q.fields.len(), 4);
         assert_eq!(q.fields[3].name, "w");
     }
@@ -663,13 +698,16 @@ mod tests {
         p.extend(4u32.to_le_bytes());
         p.extend(b"cam\0");
         let reg = Registry::known();
-        let v = decode_json(&reg, "std_msgs/msg/Header", &p).unwrap();
+        let v = decode_json(reg, "std_msgs/msg/Header", &p).unwrap();
         assert_eq!(
             v,
             serde_json::json!({"stamp": {"sec": -2, "nanosec": 7}, "frame_id": "cam"})
         );
         for cut in 4..p.len() {
-            assert!(decode_json(&reg, "std_msgs/Header", &p[..cut]).is_err(), "cut {cut}");
+            assert!(
+                decode_json(reg, "std_msgs/Header", &p[..cut]).is_err(),
+                "cut {cut}"
+            );
         }
     }
 
@@ -681,7 +719,8 @@ mod tests {
         p.push(0);
         p.extend([0u8; 3]);
         p.extend(u32::MAX.to_le_bytes());
-        let err = decode_json(&Registry::known(), "diagnostic_msgs/DiagnosticArray", &p).unwrap_err();
+        let err =
+            decode_json(Registry::known(), "diagnostic_msgs/DiagnosticArray", &p).unwrap_err();
         assert!(matches!(err, SchemaError::Invalid { .. }), "{err}");
     }
 }

@@ -3,7 +3,9 @@
 use serde::{Deserialize, Serialize};
 
 /// `builtin_interfaces/Time`: seconds and nanoseconds since the epoch (or since start).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, Serialize, Deserialize,
+)]
 pub struct Time {
     /// Whole seconds.
     pub sec: i32,
@@ -35,6 +37,12 @@ mod tests {
         for ns in [0, 1, 999_999_999, 1_000_000_000, 1_797_221_996_554_718_000] {
             assert_eq!(Time::from_nanos(ns).to_nanos(), ns);
         }
-        assert_eq!(Time::from_nanos(1_500_000_000), Time { sec: 1, nanosec: 500_000_000 });
+        assert_eq!(
+            Time::from_nanos(1_500_000_000),
+            Time {
+                sec: 1,
+                nanosec: 500_000_000
+            }
+        );
     }
 }

@@ -128,7 +128,10 @@ impl<'de> Deserialize<'de> for Covariance {
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
                 f.write_str("36 float64 values")
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Covariance, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Covariance, A::Error> {
                 let mut c = [0.0; 36];
                 for (i, v) in c.iter_mut().enumerate() {
                     *v = a
@@ -166,7 +169,12 @@ mod tests {
         assert!((back.rotation - p.rotation).abs().max() < 1e-14);
         assert!((back.translation_mm - p.translation_mm).abs().max() < 1e-12);
         let bad = Pose {
-            orientation: Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 },
+            orientation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 0.0,
+            },
             ..m
         };
         assert!(bad.to_pose_mm().is_none());

@@ -1,0 +1,255 @@
+# Model card of keypoints.onnx (written by train/export.py; do not edit by hand).
+# Objects' keypoints are listed in channel order: channel = channel_start + k.
+format: metapose-keypoint-card/1
+model: keypoints.onnx
+onnx_sha256: 51aed4bb7135b9751af864b8b956aed7b6022b47abaf7f6feb029c26829834c7
+architecture: 'stacked hourglass lite: 1 stack(s), 128 channels, light stem, bottleneck residuals, depth-3 hourglass at 32x32;
+  740620 parameters; the ONNX graph outputs the last stack'
+input:
+  name: input
+  layout: NCHW
+  dtype: float32
+  batch: dynamic
+  height: 128
+  width: 128
+  channel_order: RGB
+  normalisation: x = (v / 255 - mean[c]) / std[c], v = resampled 8-bit value (see crop)
+  mean: [0.485, 0.456, 0.406]
+  std: [0.229, 0.224, 0.225]
+output:
+  name: heatmaps
+  layout: NCHW
+  dtype: float32
+  channels: 76
+  height: 32
+  width: 32
+  stride_input_px: 4
+  confidence: s = peak (maximum) value of the keypoint's heatmap channel
+  target: Gaussian exp(-d^2 / (2 sigma^2)), sigma = 1.25 heatmap cells, peak 1, centred on the keypoint's projection at the
+    GT pose (all keypoints, occluded and off-crop ones too)
+crop:
+  factor: 1.25
+  convention: 'OpenCV/BOP pixel convention: the centre of the top-left image pixel is (0, 0); pixel (u, v) covers [u-0.5,
+    u+0.5] x [v-0.5, v+0.5]. Crop and heatmap indices (i, j) are (column, row).'
+  box: '[x, y, w, h] as BOP bbox_visib / bop_toolkit calc_2d_bbox: x, y = min column, min row; w = max column - min column,
+    h = max row - min row (pixel centres)'
+  box_centre: c = (x + w/2, y + h/2)
+  side: S = 1.25 * max(w, h)   (image px)
+  origin: o = c - S/2   (top-left corner of the crop square, image px)
+  input_scale: s = S / 128   (image px per input pixel)
+  input_pixel_to_image: input pixel (i, j) centre -> (u, v) = (o_x + (i + 0.5) * s, o_y + (j + 0.5) * s)
+  heatmap_cell_to_image: heatmap cell (i, j) centre -> (u, v) = (o_x + (i + 0.5) * S / 32, o_y + (j + 0.5) * S / 32)
+  heatmap_cell_to_input: heatmap cell (i, j) centre -> input pixel ((i + 0.5) * 4 - 0.5, (j + 0.5) * 4 - 0.5)
+  image_to_heatmap: hx = (u - o_x) * 32 / S - 0.5, hy = (v - o_y) * 32 / S - 0.5 (continuous; cell centres at integers)
+  interpolation: bilinear on the 8-bit RGB values taken as float32, weights from the exact fractional position (no fixed-point
+    quantisation), result not rounded
+  border: taps outside the image read 0 (constant-zero border, as cv2.warpAffine BORDER_CONSTANT 0 / grid_sample padding_mode='zeros')
+  note: the crop may extend past the image; it is never clamped or shifted inside
+decode_used_for_metrics: argmax cell, then per axis a parabola through log(max(h, 1e-10)) at the argmax and its two neighbours
+  (offset clamped to [-0.5, 0.5]; none at the border), then heatmap_cell_to_image
+channels_total: 76
+objects:
+- id: 1
+  name: teddy
+  channel_start: 0
+  channel_count: 9
+  keypoints_mm:
+  - [-22.13, 4.59, 46.88]
+  - [31.64, -20.6, -44.68]
+  - [-41.08, 9.84, -30.13]
+  - [12.96, 19.84, -2.57]
+  - [30.02, 1.74, 42.25]
+  - [-15.54, -31.17, -35.9]
+  - [-0.3, -20.52, 15.15]
+  - [1.7, 13.99, -46.46]
+  - [44.2, 12.8, -26.13]
+- id: 2
+  name: can
+  channel_start: 9
+  channel_count: 8
+  keypoints_mm:
+  - [-33.91, -0.12, 58.33]
+  - [33.74, 4.46, -58.32]
+  - [-34.6, -10.93, -20.5]
+  - [35.29, -8.91, 20.24]
+  - [-8.41, 35.35, 12.62]
+  - [-17.33, 31.95, -54.84]
+  - [19.86, 27.27, 58.16]
+  - [14.65, -33.05, -24.89]
+- id: 3
+  name: cat
+  channel_start: 17
+  channel_count: 10
+  keypoints_mm:
+  - [-18.07, -34.56, 73.28]
+  - [17.11, 46.62, -71.85]
+  - [-15.06, -27.66, -21.48]
+  - [-3.2, 38.46, -4.28]
+  - [-31.94, 6.3, -70.64]
+  - [31.65, -10.38, -67.58]
+  - [11.21, -8.79, 27.89]
+  - [-9.14, -33.09, -73.23]
+  - [17.31, 4.28, -26.87]
+  - [-18.58, 40.45, -45.59]
+- id: 4
+  name: drill
+  channel_start: 27
+  channel_count: 11
+  keypoints_mm:
+  - [-0.0, -1.22, 99.4]
+  - [-21.33, 47.53, -99.4]
+  - [0.87, 99.39, 45.84]
+  - [9.29, 8.34, -6.44]
+  - [0.79, -103.56, 78.21]
+  - [21.09, -36.96, -90.06]
+  - [-21.59, 35.45, 47.38]
+  - [-26.63, -4.64, -59.65]
+  - [23.49, 49.9, -53.43]
+  - [-1.28, -45.4, 56.1]
+  - [18.4, 58.33, 86.62]
+- id: 5
+  name: rabbit
+  channel_start: 38
+  channel_count: 9
+  keypoints_mm:
+  - [8.36, -12.48, 29.81]
+  - [-0.07, 25.66, -28.01]
+  - [-1.69, -17.95, -14.41]
+  - [-0.22, 10.99, 1.68]
+  - [11.96, 1.05, -29.0]
+  - [-0.78, -25.49, 9.88]
+  - [-10.62, 4.69, -19.73]
+  - [7.16, -8.33, 1.59]
+  - [10.15, 13.98, -14.47]
+- id: 6
+  name: cereal
+  channel_start: 47
+  channel_count: 9
+  keypoints_mm:
+  - [0.0, 0.0, 67.71]
+  - [44.93, -13.54, -67.65]
+  - [-44.93, 13.54, -67.65]
+  - [-45.14, -12.9, 5.7]
+  - [45.14, 12.9, 5.7]
+  - [-9.63, -13.54, -35.71]
+  - [9.63, 13.54, -35.71]
+  - [45.14, -12.76, 49.37]
+  - [-45.14, 12.76, 49.37]
+- id: 7
+  name: marker
+  channel_start: 56
+  channel_count: 10
+  keypoints_mm:
+  - [0.0, 0.0, 59.68]
+  - [0.0, 0.0, -59.81]
+  - [-16.52, 0.44, -0.06]
+  - [16.52, -0.44, -0.06]
+  - [-14.66, -8.98, -31.61]
+  - [14.66, 8.98, -31.61]
+  - [12.25, 5.05, 30.88]
+  - [-12.25, -5.05, 30.88]
+  - [-8.29, 9.45, -19.5]
+  - [8.29, -9.45, -19.5]
+- id: 8
+  name: stapler
+  channel_start: 66
+  channel_count: 10
+  keypoints_mm:
+  - [0.0, -60.08, 22.61]
+  - [-6.48, 74.04, -20.73]
+  - [17.19, 0.3, -21.97]
+  - [-16.68, 29.33, 17.15]
+  - [-16.4, -39.8, -22.54]
+  - [6.31, -12.6, 22.12]
+  - [15.24, -71.51, -18.72]
+  - [16.97, 55.83, 11.08]
+  - [-8.27, 33.1, -22.61]
+  - [17.89, 19.8, 9.64]
+training:
+  seed: 2026
+  data:
+    path: /tmp/kp-data
+    split: train
+    objects_from: /tmp/kp-data/models/keypoints.yaml
+    instances: 23731
+    train_instances: 21127
+    val_instances: 2604
+    val_holdout: scenes [1, 19, 21, 23, 26, 40, 75, 83, 84, 106, 113, 120, 135, 140, 156, 157, 160, 177, 186, 190]
+    min_visib_fract: 0.05
+    skipped:
+      low_visib: 842
+      tiny_box: 8
+      unknown_obj: 0
+      no_rgb: 0
+    synth_command: metapose synth --out /tmp/testbed --split train --scenes 200 --images-per-scene 25 --seed 2000 --models
+      models
+    note: 'snapshot copy (rgb, mask_visib, depth, JSON) of /tmp/testbed/train made by SYNTH_CMD (5000 images, 24581 instances).
+      Two stages: kp1s (train/kp1s.sh, 15 x 4000 crops from random init) then kp2 (train/kp2.sh, 22 x 8000 crops from kp1s''s
+      last weights, fresh schedule)'
+  epochs: 22
+  steps_per_epoch: 500
+  batch: 16
+  crops_seen: 152000
+  checkpoint_epoch: 18
+  optimiser: AdamW lr 0.001 wd 0.0001, warmup 100 steps, cosine
+  loss: MSE on the channels of the crop's object only, pixels with target > 0.1 weighted 1 + 10.0, summed over the 1 stack(s)
+  precision: bf16 autocast, channels_last
+  augmentation: 'detector-like box noise on bbox_visib (centre N(0, 0.07 size), size x exp(N(0, 0.08)) clipped +-15 %, +-5
+    % per axis; 10 % worse: 0.2 size, +-35 %), occluder patches (50 %: 1-2 rectangles/ellipses of image/procedural texture),
+    colour jitter, gamma, noise, blur'
+metrics_val:
+  gt_box:
+    pck5: 0.326650628174285
+    pck5_visible: 0.4541372674791533
+    pck5_occluded: 0.23556370302474794
+    mean_px: 25.21405758463394
+    median_px: 11.979957432163884
+    mean_px_visible: 17.693412136822328
+    conf_visible: 0.5222548508659397
+    conf_occluded: 0.4529379224908341
+    n_keypoints: 3741
+    n_visible: 1559
+    pck5_by_occlusion:
+      0-20: 0.39456066945606694
+      20-40: 0.25150602409638556
+      40-60: 0.1896551724137931
+      60-80: 0.1450381679389313
+      80-100: 0.1038961038961039
+  noisy_box:
+    pck5: 0.30339481422079656
+    pck5_visible: 0.4323284156510584
+    pck5_occluded: 0.21127406049495875
+    mean_px: 26.004913843737217
+    median_px: 12.788675112547065
+    mean_px_visible: 18.451233122880044
+    conf_visible: 0.5073220263389994
+    conf_occluded: 0.438161260812901
+    n_keypoints: 3741
+    n_visible: 1559
+    pck5_by_occlusion:
+      0-20: 0.36359832635983264
+      20-40: 0.24849397590361447
+      40-60: 0.1781609195402299
+      60-80: 0.11450381679389313
+      80-100: 0.11688311688311688
+  n_instances: 400
+onnx_check:
+  max_abs_diff_vs_torch: 9.5367431640625e-07
+  bytes: 2997168
+  input_shape:
+  - batch
+  - 3
+  - 128
+  - 128
+  output_shape:
+  - batch
+  - 76
+  - 32
+  - 32
+versions:
+  torch: 2.15.0+cu132
+  onnx: 1.23.2
+  onnxruntime: 1.32.0
+  opset: 17
+  exporter: torch.onnx.export(dynamo=False)
+date: '2026-12-14T06:03:18Z'

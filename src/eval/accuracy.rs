@@ -1,0 +1,209 @@
+//! How good the keypoints and poses are, per occlusion bin (the network's own quality, apart
+//! from any failure detector): PCK at 5 px and mean error of the keypoints against the ground
+//! truth projected with the record's K, and the rotation error distribution (median, ε5, ε10).
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Matrix3, Vector3};
+use serde::Serialize;
+
+use super::analysis::occlusion_bin;
+use super::records::Record;
+
+/// One occlusion bin of [`accuracy_by_occlusion`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AccuracyBin {
+    /// Occlusion range, percent (`"all"` row: [0, 100]).
+    pub occlusion_pct: [f64; 2],
+    /// Detections with keypoints.
+    pub detections: usize,
+    /// Keypoints compared.
+    pub keypoints: usize,
+    /// Share of keypoints within 5 px of the projected ground truth.
+    pub pck5: Option<f64>,
+    /// Mean keypoint error, px.
+    pub mean_px: Option<f64>,
+    /// Detections with a pose.
+    pub posed: usize,
+    /// Median geodesic rotation error of the posed detections, degrees.
+    pub median_rot_deg: Option<f64>,
+    /// Share of detections (posed or not) whose rotation error exceeds 5° (no pose = failure).
+    pub eps5: Option<f64>,
+    /// The same above 10°.
+    pub eps10: Option<f64>,
+}
+
+/// Five bins (least occluded first) and a last row over all detections with a visible fraction.
+pub fn accuracy_by_occlusion(
+    records: &[Record],
+    model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+) -> Vec<AccuracyBin> {
+    #[derive(Default)]
+    struct Acc {
+        dets: usize,
+        kps: usize,
+        within: usize,
+        err_sum: f64,
+        rot: Vec<f64>,
+        n: usize,
+        over5: usize,
+        over10: usize,
+    }
+    let mut bins: Vec<Acc> = (0..6).map(|_| Acc::default()).collect();
+    for r in records {
+        let Some(bin) = r.visib_fract.and_then(occlusion_bin) else {
+            continue;
+        };
+        let Some((_, model)) = model_keypoints.get(&r.obj_id) else {
+            continue;
+        };
+        let k = Matrix3::from_row_slice(&r.k);
+        let rot = Matrix3::from_row_slice(&r.r_gt);
+        let t = Vector3::from(r.t_gt);
+        for b in [bin, 5] {
+            let a = &mut bins[b];
+            a.n += 1;
+            match r.rot_err_deg {
+                Some(e) => {
+                    a.rot.push(e);
+                    a.over5 += usize::from(e > 5.0);
+                    a.over10 += usize::from(e > 10.0);
+                }
+                None => {
+                    a.over5 += 1;
+                    a.over10 += 1;
+                }
+            }
+            if r.keypoints.len() == model.len() {
+                a.dets += 1;
+                for (kp, x) in r.keypoints.iter().zip(model) {
+                    let p = k * (rot * x + t);
+                    if !(p.z > 0.0) {
+                        continue;
+                    }
+                    let err = ((kp[0] - p.x / p.z).powi(2) + (kp[1] - p.y / p.z).powi(2)).sqrt();
+                    a.kps += 1;
+                    a.within += usize::from(err <= 5.0);
+                    a.err_sum += err;
+                }
+            }
+        }
+    }
+    let ranges = [
+        [0.0, 20.0],
+        [20.0, 40.0],
+        [40.0, 60.0],
+        [60.0, 80.0],
+        [80.0, 100.0],
+        [0.0, 100.0],
+    ];
+    bins.into_iter()
+        .zip(ranges)
+        .map(|(mut a, range)| {
+            a.rot.sort_by(f64::total_cmp);
+            let frac = |x: usize, n: usize| (n > 0).then(|| x as f64 / n as f64);
+            AccuracyBin {
+                occlusion_pct: range,
+                detections: a.dets,
+                keypoints: a.kps,
+                pck5: frac(a.within, a.kps),
+                mean_px: (a.kps > 0).then(|| a.err_sum / a.kps as f64),
+                posed: a.rot.len(),
+                median_rot_deg: (!a.rot.is_empty()).then(|| {
+                    let m = a.rot.len();
+                    if m % 2 == 1 {
+                        a.rot[m / 2]
+                    } else {
+                        0.5 * (a.rot[m / 2 - 1] + a.rot[m / 2])
+                    }
+                }),
+                eps5: frac(a.over5, a.n),
+                eps10: frac(a.over10, a.n),
+            }
+        })
+        .collect()
+}
+
+/// The table as Markdown.
+pub fn accuracy_markdown(bins: &[AccuracyBin]) -> String {
+    let f = |v: Option<f64>, scale: f64, digits: usize| {
+        v.map_or("–".to_string(), |x| format!("{:.*}", digits, x * scale))
+    };
+    let mut s = String::from(
+        "## Keypoints and poses per occlusion level\n\n\
+         | occlusion | detections | PCK@5 px | mean px | posed | median rot. err. | ε5 | ε10 |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    for (i, b) in bins.iter().enumerate() {
+        let label = if i == 5 {
+            "all".to_string()
+        } else {
+            format!("{:.0}–{:.0} %", b.occlusion_pct[0], b.occlusion_pct[1])
+        };
+        s.push_str(&format!(
+            "| {label} | {} | {} | {} | {} | {}° | {} | {} |\n",
+            b.detections,
+            f(b.pck5, 100.0, 1),
+            f(b.mean_px, 1.0, 1),
+            b.posed,
+            f(b.median_rot_deg, 1.0, 2),
+            f(b.eps5, 1.0, 2),
+            f(b.eps10, 1.0, 2),
+        ));
+    }
+    s.push_str("\nε counts a detection without a pose as a failure.\n");
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(visib: f64, kp_offset: f64, rot_err: Option<f64>) -> Record {
+        let k = [100.0, 0.0, 50.0, 0.0, 100.0, 50.0, 0.0, 0.0, 1.0];
+        // One keypoint at the model origin, object 500 mm ahead: projects to (50, 50).
+        Record {
+            scene_id: 0,
+            im_id: 0,
+            obj_id: 1,
+            inst: 0,
+            status: "ok".into(),
+            reason: None,
+            visib_fract: Some(visib),
+            bbox: [0.0; 4],
+            k,
+            r: None,
+            t: None,
+            r_gt: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            t_gt: [0.0, 0.0, 500.0],
+            keypoints: vec![[50.0 + kp_offset, 50.0, 0.9]],
+            rot_err_deg: rot_err,
+            rot_err_sym_deg: rot_err,
+            trans_err_mm: None,
+            fold: None,
+            p_fail: BTreeMap::new(),
+            timing_us: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn hand_counted_bins() {
+        let model = BTreeMap::from([(1, ("o".to_string(), vec![Vector3::zeros()]))]);
+        let recs = [
+            record(0.95, 3.0, Some(2.0)),
+            record(0.9, 8.0, Some(12.0)),
+            record(0.1, 1.0, None),
+        ];
+        let bins = accuracy_by_occlusion(&recs, &model);
+        assert_eq!(bins[0].keypoints, 2);
+        assert_eq!(bins[0].pck5, Some(0.5));
+        assert_eq!(bins[0].mean_px, Some(5.5));
+        assert_eq!(bins[0].median_rot_deg, Some(7.0));
+        assert_eq!(bins[0].eps5, Some(0.5));
+        assert_eq!(bins[0].eps10, Some(0.5));
+        assert_eq!(bins[4].posed, 0);
+        assert_eq!(bins[4].eps10, Some(1.0), "no pose counts as a failure");
+        assert_eq!(bins[5].detections, 3);
+        assert!(accuracy_markdown(&bins).contains("| all | 3 |"));
+    }
+}
