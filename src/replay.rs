@@ -180,7 +180,11 @@ struct OverlayItem {
     axis_mm: f64,
 }
 
-type Sync = FrameSync<(Header, Result<RgbImage, String>), CameraInfo, (Header, Detection2DArray)>;
+/// A decoded image (or why it could not be decoded) with its header.
+type ImageIn = (Header, Result<RgbImage, String>);
+/// A detection array with its header.
+type DetectionsIn = (Header, Detection2DArray);
+type Sync = FrameSync<ImageIn, CameraInfo, DetectionsIn>;
 
 struct ReaderState {
     sync: Sync,
@@ -292,7 +296,7 @@ fn decode_or_skip<T: crate::ros::RosMessage>(
 
 /// Turns a sync event into work; false when the pipeline thread has gone.
 fn forward(
-    ev: SyncEvent<(Header, Result<RgbImage, String>), CameraInfo, (Header, Detection2DArray)>,
+    ev: SyncEvent<ImageIn, CameraInfo, DetectionsIn>,
     st: &mut ReaderState,
     tx: &SyncSender<Work>,
 ) -> bool {

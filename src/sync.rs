@@ -158,13 +158,10 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
 
     fn settle(&mut self) -> Vec<SyncEvent<I, C, D>> {
         let slop = self.config.slop_ns;
-        loop {
-            let (Some(si), Some(sd)) = (
-                self.images.front().map(|(s, _)| *s),
-                self.detections.front().map(|(s, _)| *s),
-            ) else {
-                break;
-            };
+        while let (Some(si), Some(sd)) = (
+            self.images.front().map(|(s, _)| *s),
+            self.detections.front().map(|(s, _)| *s),
+        ) {
             if si.abs_diff(sd) <= slop {
                 // A camera info stamped after the image may still come (bags write the image
                 // first): wait for one within the slop unless newer inputs have passed it.
