@@ -78,6 +78,9 @@ pub struct ReplayOptions {
     pub overlays: bool,
     /// Symmetries for the symmetry-aware error of the records.
     pub symmetries: Symmetries,
+    /// Build evaluation records from the bag's ground truth (memory grows with the number of
+    /// detections; off when no report is wanted).
+    pub records: bool,
 }
 
 impl Default for ReplayOptions {
@@ -88,6 +91,7 @@ impl Default for ReplayOptions {
             sync: SyncConfig::default(),
             overlays: true,
             symmetries: Symmetries::default(),
+            records: true,
         }
     }
 }
@@ -455,6 +459,7 @@ pub fn replay(
                         progress(n);
                         continue;
                     }
+                    Work::Truth(_) if !options.records => continue,
                     Work::Truth(gt) => {
                         let stamp = gt.header.stamp.to_nanos();
                         if let Some(list) = pending.remove(&stamp) {
@@ -569,10 +574,12 @@ pub fn replay(
                         )
                     })
                     .collect();
-                match truths.get(&stamp) {
-                    Some(gt) => score(&mut result.records, list, gt, &options.symmetries),
-                    None => {
-                        pending.insert(stamp, list);
+                if options.records {
+                    match truths.get(&stamp) {
+                        Some(gt) => score(&mut result.records, list, gt, &options.symmetries),
+                        None => {
+                            pending.insert(stamp, list);
+                        }
                     }
                 }
                 if out_tx

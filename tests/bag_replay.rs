@@ -386,8 +386,12 @@ fn bad_inputs_leave_as_unscored_results_with_reasons_and_are_counted() {
         status(s4)
     );
     assert!(status(s5).starts_with("unknown_object"), "{}", status(s5));
-    assert!(
-        by_id.values().all(|(_, v)| *v == 2),
-        "no detectors here: all unscored"
-    );
+    for t in [s2, s3, s4, s5] {
+        assert_eq!(
+            by_id[&format!("d{t}")].1,
+            2,
+            "unscored verdict for {}",
+            status(t)
+        );
+    }
 }

@@ -101,6 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut options = ReplayOptions {
         overlays: !args.no_overlays,
         symmetries,
+        records: args.report.is_some(),
         ..Default::default()
     };
     options.topics.image = args.image_topic.clone();
