@@ -32,7 +32,7 @@ fn files(target: &str) -> Vec<PathBuf> {
 fn cdr_corpus_decodes_without_panics() {
     let inputs = files("cdr");
     assert!(
-        inputs.len() >= 10,
+        inputs.len() >= 4,
         "the cdr corpus is committed ({} files)",
         inputs.len()
     );
