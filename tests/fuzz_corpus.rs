@@ -135,3 +135,23 @@ fn write_seeds() {
         w.finish().unwrap();
     }
 }
+
+/// The bags the fuzzer found that broke the mcap crate (a 4 GiB string reservation, a panic on
+/// a short attachment record) read as damaged bags: an error at the end, no crash.
+#[test]
+fn fuzzer_found_bags_are_damaged_not_crashes() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions/bag");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&root).unwrap() {
+        let path = entry.unwrap().path();
+        let reader = metapose::bag::BagReader::open(&path).unwrap();
+        let last = reader.last().expect("at least one item");
+        assert!(
+            matches!(last, Err(metapose::bag::BagError::Damaged { .. })),
+            "{}: {last:?}",
+            path.display()
+        );
+        n += 1;
+    }
+    assert!(n >= 2);
+}

@@ -361,7 +361,28 @@ impl<R: Read> Iterator for BagReader<R> {
         if self.failed {
             return None;
         }
-        match self.inner.next()? {
+        // mcap 0.26 panics on some malformed records (an attachment shorter than its own header
+        // slices out of bounds, found by `fuzz/` bag target): a damaged bag, not a crash.
+        let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.inner.next()));
+        let next = match next {
+            Ok(n) => n?,
+            Err(panic) => {
+                let why = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown panic".into());
+                self.failed = true;
+                return Some(Err(BagError::Damaged {
+                    path: self.path.clone(),
+                    messages: self.messages,
+                    last_log_time_ns: self.last_log_time,
+                    offset: self.bytes.load(Ordering::Relaxed),
+                    why: format!("malformed record (the MCAP reader panicked: {why})"),
+                }));
+            }
+        };
+        match next {
             Ok(m) => {
                 self.messages += 1;
                 self.last_log_time = Some(m.log_time);
