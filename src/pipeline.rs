@@ -116,6 +116,32 @@ pub struct ObjectResult {
     pub timings: Timings,
 }
 
+impl ObjectResult {
+    /// The result of detection `index` before (or instead of) any stage: no keypoints, no pose,
+    /// the given status; the object id is looked up in `card`.
+    pub fn empty(
+        index: usize,
+        d: &Detection2D,
+        card: &crate::keypoints::ModelCard,
+        status: Status,
+    ) -> Self {
+        Self {
+            detection: index,
+            class_id: d.class_id.clone(),
+            obj_id: card.object(&d.class_id).map(|o| o.id),
+            keypoints: Vec::new(),
+            pose: None,
+            keypoints_used: 0,
+            inliers: Vec::new(),
+            p_fail: None,
+            threshold: None,
+            failed: None,
+            status,
+            timings: Timings::default(),
+        }
+    }
+}
+
 /// Pipeline settings.
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {
@@ -203,20 +229,7 @@ impl Pipeline {
             .detections
             .iter()
             .enumerate()
-            .map(|(i, d)| ObjectResult {
-                detection: i,
-                class_id: d.class_id.clone(),
-                obj_id: card.object(&d.class_id).map(|o| o.id),
-                keypoints: Vec::new(),
-                pose: None,
-                keypoints_used: 0,
-                inliers: Vec::new(),
-                p_fail: None,
-                threshold: None,
-                failed: None,
-                status: Status::Ok,
-                timings: Timings::default(),
-            })
+            .map(|(i, d)| ObjectResult::empty(i, d, card, Status::Ok))
             .collect();
         let mut requests = Vec::new();
         let mut owners = Vec::new();

@@ -24,7 +24,7 @@ use crate::eval::records::Record;
 use crate::geometry::Pose;
 use crate::keypoints::RgbView;
 use crate::overlay::{self, OverlayObject};
-use crate::pipeline::{Frame, ObjectResult, Pipeline, Status, Timings};
+use crate::pipeline::{Frame, ObjectResult, Pipeline, Status};
 use crate::ros::convert::{
     camera_from_info, compressed_to_rgb, detections_from_msg, frame_outputs, image_to_rgb,
     FrameOutputs, InputDetection,
@@ -492,7 +492,9 @@ pub fn replay(
                         let results = detections
                             .iter()
                             .enumerate()
-                            .map(|(i, d)| unscored(i, d, &card, status.clone()))
+                            .map(|(i, d)| {
+                                ObjectResult::empty(i, &d.detection, &card, status.clone())
+                            })
                             .collect();
                         (header, detections, results, None, None, [0.0; 9])
                     }
@@ -531,7 +533,7 @@ pub fn replay(
                 let outputs = frame_outputs(&header, &detections, &results, &names, tau, 0.0);
                 for r in &results {
                     result.summary.detections += 1;
-                    bump_u(&mut result.summary.statuses, r.status.name());
+                    bump(&mut result.summary.statuses, r.status.name());
                 }
                 let overlay = match (options.overlays, image, camera) {
                     (true, Some(img), Some(cam)) => Some((
@@ -605,32 +607,6 @@ pub fn replay(
     written?;
     result.summary.wall_s = start.elapsed().as_secs_f64();
     Ok(result)
-}
-
-fn bump_u(map: &mut BTreeMap<String, u64>, key: &str) {
-    *map.entry(key.to_string()).or_default() += 1;
-}
-
-fn unscored(
-    i: usize,
-    d: &InputDetection,
-    card: &crate::keypoints::ModelCard,
-    status: Status,
-) -> ObjectResult {
-    ObjectResult {
-        detection: i,
-        class_id: d.detection.class_id.clone(),
-        obj_id: card.object(&d.detection.class_id).map(|o| o.id),
-        keypoints: Vec::new(),
-        pose: None,
-        keypoints_used: 0,
-        inliers: Vec::new(),
-        p_fail: None,
-        threshold: None,
-        failed: None,
-        status,
-        timings: Timings::default(),
-    }
 }
 
 /// Records for one frame's results against its ground truth (matched by detection id =
