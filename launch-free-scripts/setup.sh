@@ -2,7 +2,8 @@
 # Installs everything metapose needs on a fresh Debian machine (idempotent) and builds it:
 #   - system packages (apt): the CPU Vulkan driver for the renderer, DejaVu Sans for the plots
 #     (fonts-dejavu-core; `metapose eval` loads it at run time, or $METAPOSE_FONT),
-#   - the Python peers for the interop tests into .venv (pinned in tests/interop/requirements.txt),
+#   - the Python peers for the interop tests into .venv (pinned in tests/interop/requirements.txt)
+#     and the ROS 2 peers (rclpy, Cyclone DDS) into .venv-ros (tests/interop/ros-requirements.txt),
 #   - the release build of the `metapose` binary.
 # Usage: launch-free-scripts/setup.sh        (run from anywhere; needs root or sudo for apt)
 set -euo pipefail
@@ -26,6 +27,13 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/pip install -q --disable-pip-version-check -r tests/interop/requirements.txt
+# ROS 2 Jazzy rclpy and Cyclone DDS for the node's interop tests: their own venv (their numpy
+# pin differs from the other peers').
+if [ ! -x .venv-ros/bin/python ]; then
+  echo "setup: creating .venv-ros"
+  python3 -m venv .venv-ros
+fi
+.venv-ros/bin/pip install -q --disable-pip-version-check -r tests/interop/ros-requirements.txt
 
 echo "setup: building metapose (release)"
 cargo build --release --quiet

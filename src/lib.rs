@@ -22,6 +22,8 @@ pub mod fuzzing;
 pub mod geometry;
 pub mod keypoints;
 pub mod mesh;
+#[cfg(feature = "ros2")]
+pub mod node;
 pub mod overlay;
 #[cfg(feature = "onnx")]
 pub mod pipeline;

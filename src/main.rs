@@ -30,17 +30,23 @@ enum Command {
     TrainDetectors(cmd::train_detectors::Args),
     /// Render a BOP-format testbed of occluded tabletop scenes.
     Synth(cmd::synth::Args),
-    /// Bags: convert a BOP dataset to MCAP.
+    /// Bags: convert a BOP dataset to MCAP; play and record over DDS.
     Bag(cmd::bag::Args),
     /// Replay an MCAP bag through the pipeline; results bag and report.
     Replay(cmd::replay::Args),
+    /// The live ROS 2 node (`--ros-args --params-file config/node.yaml …`).
+    Node(cmd::node::Args),
 }
+
+/// Log filter unless `RUST_LOG` says otherwise: ours at info; the DDS stack's own chatter
+/// (discovery, locators, shutdown) only when asked for.
+const DEFAULT_LOG: &str = "info,rustdds=off,ros2_client=error";
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG)),
         )
         .with_writer(std::io::stderr)
         .init();
@@ -53,6 +59,7 @@ fn main() -> ExitCode {
         Command::Synth(args) => cmd::synth::run(args),
         Command::Bag(args) => cmd::bag::run(args),
         Command::Replay(args) => cmd::replay::run(args),
+        Command::Node(args) => cmd::node::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -151,6 +151,9 @@ pub struct PipelineConfig {
     pub pnp: PnpParams,
     /// τ of the detectors to apply, degrees.
     pub tau_deg: f64,
+    /// Decision thresholds on the failure probability that replace a detector's trained t*,
+    /// by object name (a robot that must be more or less cautious with one object).
+    pub thresholds: HashMap<String, f64>,
 }
 
 impl Default for PipelineConfig {
@@ -159,6 +162,7 @@ impl Default for PipelineConfig {
             min_confidence: 0.3,
             pnp: PnpParams::default(),
             tau_deg: 5.0,
+            thresholds: HashMap::new(),
         }
     }
 }
@@ -337,9 +341,16 @@ impl Pipeline {
             let t3 = Instant::now();
             match det.probability(&self.features) {
                 Ok(p) => {
+                    let threshold = self
+                        .config
+                        .thresholds
+                        .get(&obj.name)
+                        .copied()
+                        .unwrap_or(det.threshold);
                     r.p_fail = Some(p);
-                    r.threshold = Some(det.threshold);
-                    r.failed = Some(det.is_failure(p));
+                    r.threshold = Some(threshold);
+                    // As `Detector::is_failure`, against the threshold in force.
+                    r.failed = Some(p >= threshold);
                 }
                 Err(e) => r.status = Status::FeatureFailed(e.to_string()),
             }

@@ -14,29 +14,21 @@ use std::path::Path;
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::time::Instant;
 
-use image::RgbImage;
-use nalgebra::Point2;
-
 use crate::bag::{BagError, BagOptions, BagReader, BagWriter, Topics};
-use crate::camera::Camera;
 use crate::eval::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
 use crate::eval::records::Record;
-use crate::geometry::Pose;
-use crate::keypoints::RgbView;
-use crate::overlay::{self, OverlayObject};
-use crate::pipeline::{Frame, ObjectResult, Pipeline, Status};
+use crate::pipeline::{ObjectResult, Pipeline};
 use crate::ros::convert::{
-    camera_from_info, compressed_to_rgb, detections_from_msg, frame_outputs, image_to_rgb,
-    FrameOutputs, InputDetection,
+    compressed_to_rgb, frame_outputs, image_to_rgb, FrameOutputs, GatePolicy, InputDetection,
+    OutputSettings,
 };
+use crate::ros::cooldown::Cooldown;
+use crate::ros::frame::{axis_lengths_mm, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
-use crate::ros::msgs::metapose_msgs::{
-    GroundTruthArray, PoseFailure, PoseFailureArray, ReestimationRequest,
-};
+use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
-use crate::ros::msgs::std_msgs::Header;
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
-use crate::sync::{FrameSync, SyncConfig, SyncEvent};
+use crate::sync::{FrameSync, SyncConfig};
 
 /// Output topic names (the node's, under its namespace `/metapose`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -81,6 +73,21 @@ pub struct ReplayOptions {
     /// Build evaluation records from the bag's ground truth (memory grows with the number of
     /// detections; off when no report is wanted).
     pub records: bool,
+    /// Which objects reach the accepted topic (as the node's `gate_policy`).
+    pub gate: GatePolicy,
+    /// Least stamp time between two re-estimation requests for one object, s (as the node's
+    /// `reestimate_cooldown_s`).
+    pub reestimate_cooldown_s: f64,
+}
+
+impl ReplayOptions {
+    /// The output settings for detectors of threshold `tau_deg`.
+    pub fn output_settings(&self, tau_deg: f64) -> OutputSettings {
+        OutputSettings {
+            tau_deg,
+            gate: self.gate,
+        }
+    }
 }
 
 impl Default for ReplayOptions {
@@ -92,6 +99,8 @@ impl Default for ReplayOptions {
             overlays: true,
             symmetries: Symmetries::default(),
             records: true,
+            gate: GatePolicy::default(),
+            reestimate_cooldown_s: 1.0,
         }
     }
 }
@@ -147,18 +156,7 @@ pub enum ReplayError {
 
 /// A unit of work from the reader to the pipeline.
 enum Work {
-    Frame {
-        header: Header,
-        image: RgbImage,
-        camera: Camera,
-        detections: Vec<InputDetection>,
-    },
-    /// Detections that cannot be run (no image, bad image, no camera info).
-    Unscorable {
-        header: Header,
-        detections: Vec<InputDetection>,
-        status: Status,
-    },
+    Frame(FrameWork),
     Truth(GroundTruthArray),
     Progress(u64),
     End {
@@ -173,25 +171,11 @@ enum Work {
 struct Written {
     stamp_ns: u64,
     outputs: FrameOutputs,
-    overlay: Option<(RgbImage, Camera, Vec<OverlayItem>)>,
+    overlay: Option<OverlayJob>,
 }
-
-struct OverlayItem {
-    bbox_px: [f64; 4],
-    colour: image::Rgb<u8>,
-    keypoints: Vec<(Point2<f64>, f64)>,
-    pose: Option<Pose>,
-    axis_mm: f64,
-}
-
-/// A decoded image (or why it could not be decoded) with its header.
-type ImageIn = (Header, Result<RgbImage, String>);
-/// A detection array with its header.
-type DetectionsIn = (Header, Detection2DArray);
-type Sync = FrameSync<ImageIn, CameraInfo, DetectionsIn>;
 
 struct ReaderState {
-    sync: Sync,
+    sync: InputSync,
     skipped: BTreeMap<String, u64>,
     dropped_images: BTreeMap<String, u64>,
 }
@@ -299,71 +283,14 @@ fn decode_or_skip<T: crate::ros::RosMessage>(
 }
 
 /// Turns a sync event into work; false when the pipeline thread has gone.
-fn forward(
-    ev: SyncEvent<ImageIn, CameraInfo, DetectionsIn>,
-    st: &mut ReaderState,
-    tx: &SyncSender<Work>,
-) -> bool {
-    let work = match ev {
-        SyncEvent::Frame {
-            image: (header, rgb),
-            info,
-            detections: (_, dets),
-            ..
-        } => {
-            let detections = detections_from_msg(&dets);
-            match (rgb, camera_from_info(&info)) {
-                (Ok(image), Ok(camera)) => Work::Frame {
-                    header,
-                    image,
-                    camera,
-                    detections,
-                },
-                (Err(why), _) => {
-                    tracing::warn!(%why, "image could not be used");
-                    Work::Unscorable {
-                        header,
-                        detections,
-                        status: Status::BadInput(format!("bad_image: {why}")),
-                    }
-                }
-                (_, Err(e)) => {
-                    tracing::warn!(error = %e, "camera_info could not be used");
-                    Work::Unscorable {
-                        header,
-                        detections,
-                        status: Status::BadInput(format!("bad_camera_info: {e}")),
-                    }
-                }
-            }
-        }
-        SyncEvent::NoCameraInfo {
-            detections: (header, dets),
-            ..
-        } => Work::Unscorable {
-            header,
-            detections: detections_from_msg(&dets),
-            status: Status::BadInput("no_camera_info: no camera info near this stamp".into()),
-        },
-        SyncEvent::Dropped {
-            detections: Some((header, dets)),
-            reason,
-            ..
-        } => Work::Unscorable {
-            header,
-            detections: detections_from_msg(&dets),
-            status: Status::BadInput(format!("{reason}: no image matched these detections")),
-        },
-        SyncEvent::Dropped {
-            detections: None,
-            reason,
-            ..
-        } => {
+fn forward(ev: InputEvent, st: &mut ReaderState, tx: &SyncSender<Work>) -> bool {
+    match FrameWork::from_event(ev) {
+        Ok(work) => tx.send(Work::Frame(work)).is_ok(),
+        Err(reason) => {
             bump(&mut st.dropped_images, reason);
-            return true;
+            true
         }
-    };
-    tx.send(work).is_ok()
+    }
 }
 
 /// Draws overlays and writes the results bag.
@@ -383,37 +310,8 @@ fn write_results(out: &Path, topics: &OutputTopics, rx: Receiver<Written>) -> Re
         for r in &w.outputs.reestimate {
             bag.write(reestimate, t, r)?;
         }
-        if let Some((mut img, camera, items)) = w.overlay {
-            let objects: Vec<OverlayObject<'_>> = items
-                .iter()
-                .map(|o| OverlayObject {
-                    bbox_px: o.bbox_px,
-                    colour: o.colour,
-                    keypoints: &o.keypoints,
-                    min_confidence: 0.3,
-                    pose: o.pose.as_ref(),
-                    axis_mm: o.axis_mm,
-                })
-                .collect();
-            overlay::draw(&mut img, &camera, &objects);
-            let mut data = Vec::new();
-            let encoded = image::codecs::jpeg::JpegEncoder::new_with_quality(
-                std::io::Cursor::new(&mut data),
-                85,
-            )
-            .encode_image(&img);
-            match encoded {
-                Ok(()) => bag.write(
-                    overlay_ch,
-                    t,
-                    &CompressedImage {
-                        header: w.outputs.failures.header.clone(),
-                        format: "jpeg".into(),
-                        data,
-                    },
-                )?,
-                Err(e) => tracing::warn!(error = %e, "overlay not encoded"),
-            }
+        if let Some(img) = w.overlay.and_then(OverlayJob::encode) {
+            bag.write(overlay_ch, t, &img)?;
         }
     }
     bag.finish()
@@ -435,15 +333,9 @@ pub fn replay(
     let (out_tx, out_rx) = sync_channel::<Written>(4);
     let mut result = ReplayOutput::default();
     let card = pipeline.network().card().clone();
-    let tau = pipeline.config().tau_deg;
-    let axis_mm: BTreeMap<u32, f64> = card
-        .objects
-        .iter()
-        .map(|o| {
-            let r = o.keypoints().iter().map(|k| k.norm()).fold(0.0, f64::max);
-            (o.id, 0.6 * r)
-        })
-        .collect();
+    let settings = options.output_settings(pipeline.config().tau_deg);
+    let axis_mm = axis_lengths_mm(&card);
+    let mut cooldown = Cooldown::new(options.reestimate_cooldown_s);
     let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
     let mut truths: BTreeMap<u64, GroundTruthArray> = BTreeMap::new();
     let mut pending: BTreeMap<u64, Vec<(Sighting, InputDetection, ObjectResult)>> = BTreeMap::new();
@@ -454,7 +346,7 @@ pub fn replay(
         let writer = s.spawn(|| write_results(output, &options.outputs, out_rx));
         let run = || -> Result<(), ReplayError> {
             for work in work_rx {
-                let (header, detections, results, camera, image, k) = match work {
+                let work = match work {
                     Work::Progress(n) => {
                         progress(n);
                         continue;
@@ -484,82 +376,44 @@ pub fn replay(
                         result.summary.damage = damage;
                         break;
                     }
-                    Work::Unscorable {
-                        header,
-                        detections,
-                        status,
-                    } => {
-                        let results = detections
-                            .iter()
-                            .enumerate()
-                            .map(|(i, d)| {
-                                ObjectResult::empty(i, &d.detection, &card, status.clone())
-                            })
-                            .collect();
-                        (header, detections, results, None, None, [0.0; 9])
-                    }
-                    Work::Frame {
-                        header,
-                        image,
-                        camera,
-                        detections,
-                    } => {
-                        let boxes: Vec<_> =
-                            detections.iter().map(|d| d.detection.clone()).collect();
-                        let (w, h) = (image.width() as usize, image.height() as usize);
-                        let results = pipeline
-                            .process(&Frame {
-                                image: RgbView {
-                                    width: w,
-                                    height: h,
-                                    stride: 3 * w,
-                                    data: image.as_raw(),
-                                },
-                                camera: &camera,
-                                detections: &boxes,
-                            })
-                            .map_err(|source| ReplayError::Network {
-                                stamp_ns: header.stamp.to_nanos(),
-                                source,
-                            })?;
-                        result.summary.network_s +=
-                            results.iter().map(|r| r.timings.keypoints_us).sum::<f64>() * 1e-6;
-                        result.summary.frames += 1;
-                        let k = camera.intrinsics.to_k();
-                        (header, detections, results, Some(camera), Some(image), k)
-                    }
+                    Work::Frame(work) => work,
                 };
-                let stamp = header.stamp.to_nanos();
-                let outputs = frame_outputs(&header, &detections, &results, &names, tau, 0.0);
-                for r in &results {
+                let stamp = work.header().stamp.to_nanos();
+                let mut ran = work.run(pipeline).map_err(|source| ReplayError::Network {
+                    stamp_ns: stamp,
+                    source,
+                })?;
+                let k = match &ran.scene {
+                    Some((_, camera)) => {
+                        result.summary.frames += 1;
+                        result.summary.network_s += ran.network_us() * 1e-6;
+                        camera.intrinsics.to_k()
+                    }
+                    None => [0.0; 9],
+                };
+                let mut outputs = frame_outputs(
+                    &ran.header,
+                    &ran.detections,
+                    &ran.results,
+                    &names,
+                    &settings,
+                    0.0,
+                );
+                outputs.reestimate = cooldown.filter(std::mem::take(&mut outputs.reestimate)).0;
+                for r in &ran.results {
                     result.summary.detections += 1;
                     bump(&mut result.summary.statuses, r.status.name());
                 }
-                let overlay = match (options.overlays, image, camera) {
-                    (true, Some(img), Some(cam)) => Some((
-                        img,
-                        cam,
-                        results
-                            .iter()
-                            .zip(&outputs.failures.objects)
-                            .map(|(r, f)| OverlayItem {
-                                bbox_px: f.bbox.to_xywh(),
-                                colour: match f.verdict {
-                                    PoseFailure::ACCEPTED => overlay::ACCEPTED,
-                                    PoseFailure::REJECTED => overlay::REJECTED,
-                                    _ => overlay::UNSCORED,
-                                },
-                                keypoints: r.keypoints.clone(),
-                                pose: r.pose,
-                                axis_mm: r
-                                    .obj_id
-                                    .and_then(|id| axis_mm.get(&id).copied())
-                                    .unwrap_or(50.0),
-                            })
-                            .collect(),
-                    )),
-                    _ => None,
+                let overlay = if options.overlays {
+                    OverlayJob::new(&mut ran, &outputs, &axis_mm)
+                } else {
+                    None
                 };
+                let RanFrame {
+                    detections,
+                    results,
+                    ..
+                } = ran;
                 let list: Vec<_> = detections
                     .into_iter()
                     .zip(results)

@@ -7,6 +7,10 @@
 //! damage, then one [`BagError::Damaged`] that says where reading stopped.
 
 pub mod from_bop;
+#[cfg(feature = "ros2")]
+pub mod play;
+#[cfg(feature = "ros2")]
+pub mod record;
 
 pub use from_bop::Topics;
 
@@ -65,7 +69,7 @@ pub enum BagError {
 }
 
 /// A channel of a bag being written.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct ChannelId(u16);
 
 /// Writes a rosbag2-compatible MCAP file, zstd-compressed chunks, with summary and indexes.

@@ -1,11 +1,15 @@
 //! `metapose bag from-bop`: a BOP dataset as a ROS 2 bag (images, camera info, simulated
-//! detections, ground truth), the input `metapose replay` and Foxglove read.
+//! detections, ground truth), the input `metapose replay` and Foxglove read; `metapose bag
+//! play|record`: bags to and from live DDS traffic.
 
 use std::path::PathBuf;
 
 use metapose::bag::from_bop::{write_bag, FromBopOptions};
+use metapose::bag::play::PlayOptions;
+use metapose::bag::record::{node_output_topics, RecordOptions};
 use metapose::bop::boxes::BoxNoise;
 use metapose::bop::BopDataset;
+use metapose::ros::dds::DdsOptions;
 
 /// Arguments of `metapose bag`.
 #[derive(clap::Args, Debug)]
@@ -18,6 +22,50 @@ pub struct Args {
 enum BagCommand {
     /// Write a BOP dataset as an MCAP bag.
     FromBop(FromBopArgs),
+    /// Publish a bag's messages over DDS at the recorded rate (like `ros2 bag play`).
+    Play(PlayArgs),
+    /// Record topics from DDS into an MCAP bag (like `ros2 bag record`).
+    Record(RecordArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct PlayArgs {
+    /// The bag to play.
+    bag: PathBuf,
+    /// Speed factor on the recorded timing.
+    #[arg(long, default_value_t = 1.0)]
+    rate: f64,
+    /// Only these topics (repeat or comma-separate; default: all).
+    #[arg(long, value_delimiter = ',')]
+    topics: Vec<String>,
+    /// Wait up to this long for subscribers on every topic before the first message, s.
+    #[arg(long, default_value_t = 0.0)]
+    wait_for_subscribers: f64,
+    /// Talk on 127.0.0.1 only.
+    #[arg(long)]
+    loopback_only: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct RecordArgs {
+    /// The bag to write.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// `TOPIC=pkg/msg/Type` to record (repeatable).
+    #[arg(long = "topic")]
+    topics: Vec<String>,
+    /// Also record the output topics of the node with this fully qualified name.
+    #[arg(long, default_value = "/metapose")]
+    node: Option<String>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Stop once this many seconds pass without a message (after the first).
+    #[arg(long)]
+    idle_exit: Option<f64>,
+    /// Talk on 127.0.0.1 only.
+    #[arg(long)]
+    loopback_only: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -55,7 +103,50 @@ struct FromBopArgs {
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         BagCommand::FromBop(a) => from_bop(a),
+        BagCommand::Play(a) => play(a),
+        BagCommand::Record(a) => record(a),
     }
+}
+
+fn play(a: PlayArgs) -> anyhow::Result<()> {
+    let options = PlayOptions {
+        rate: a.rate,
+        topics: a.topics,
+        wait_for_subscribers_s: a.wait_for_subscribers,
+        dds: DdsOptions::from_env(a.loopback_only)?,
+    };
+    let summary = metapose::bag::play::play(&a.bag, &options)?;
+    println!("{}", serde_json::to_string(&summary)?);
+    if let Some(damage) = &summary.damage {
+        anyhow::bail!("bag damaged: {damage}; played what came before it");
+    }
+    Ok(())
+}
+
+fn record(a: RecordArgs) -> anyhow::Result<()> {
+    let mut topics = Vec::new();
+    for t in &a.topics {
+        let (topic, ty) = t
+            .split_once('=')
+            .ok_or_else(|| anyhow::anyhow!("--topic {t:?}: expected TOPIC=pkg/msg/Type"))?;
+        topics.push((topic.to_string(), ty.to_string()));
+    }
+    if let Some(node) = a.node.as_deref().filter(|n| !n.is_empty()) {
+        topics.extend(node_output_topics(node));
+    }
+    anyhow::ensure!(
+        !topics.is_empty(),
+        "nothing to record: give --topic or --node"
+    );
+    let options = RecordOptions {
+        topics,
+        duration_s: a.duration,
+        idle_exit_s: a.idle_exit,
+        dds: DdsOptions::from_env(a.loopback_only)?,
+    };
+    let summary = metapose::bag::record::record(&a.out, &options)?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
 }
 
 fn from_bop(a: FromBopArgs) -> anyhow::Result<()> {

@@ -3,6 +3,7 @@
 pub mod bag;
 pub mod eval;
 pub mod metrics;
+pub mod node;
 pub mod pnp;
 pub mod replay;
 pub mod synth;

@@ -11,6 +11,7 @@ use metapose::eval::report::ProtocolSettings;
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig};
 use metapose::replay::{replay, ReplayOptions};
+use metapose::ros::convert::GatePolicy;
 
 /// Arguments of `metapose replay`.
 #[derive(clap::Args, Debug)]
@@ -69,6 +70,14 @@ pub struct Args {
     /// Do not write overlay images.
     #[arg(long)]
     no_overlays: bool,
+    /// Least stamp time between two re-estimation requests for one object, s (the node's
+    /// `reestimate_cooldown_s`).
+    #[arg(long, default_value_t = 1.0)]
+    reestimate_cooldown: f64,
+    /// Who reaches the accepted topic: accepted_only or allow_no_detector (the node's
+    /// `gate_policy`).
+    #[arg(long, default_value = "accepted_only")]
+    gate_policy: GatePolicy,
 }
 
 /// Runs the replay.
@@ -102,6 +111,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         overlays: !args.no_overlays,
         symmetries,
         records: args.report.is_some(),
+        gate: args.gate_policy,
+        reestimate_cooldown_s: args.reestimate_cooldown,
         ..Default::default()
     };
     options.topics.image = args.image_topic.clone();

@@ -183,17 +183,52 @@ pub struct FrameOutputs {
     pub reestimate: Vec<ReestimationRequest>,
 }
 
+/// Which objects pass the gate to `~/accepted` (the grasp planner's feed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GatePolicy {
+    /// Only objects whose detector accepted the pose.
+    #[default]
+    AcceptedOnly,
+    /// Also objects with a pose but no detector for their class (status `no_detector`),
+    /// for objects the detectors were not trained on; every other unscored object stays out.
+    AllowNoDetector,
+}
+
+impl std::str::FromStr for GatePolicy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "accepted_only" => Ok(GatePolicy::AcceptedOnly),
+            "allow_no_detector" => Ok(GatePolicy::AllowNoDetector),
+            _ => Err(format!(
+                "gate policy {s:?}: expected accepted_only or allow_no_detector"
+            )),
+        }
+    }
+}
+
+/// How results become output messages.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OutputSettings {
+    /// τ of the detectors, degrees (copied into every PoseFailure).
+    pub tau_deg: f64,
+    /// Who reaches `~/accepted`.
+    pub gate: GatePolicy,
+}
+
 /// Builds the output messages of one frame from the pipeline's results (same order as
-/// `inputs`). `names` maps a BOP id to the object name; `tau_deg` is the detectors' τ.
+/// `inputs`). `names` maps a BOP id to the object name; `latency_ms` is image-in to out.
 pub fn frame_outputs(
     header: &Header,
     inputs: &[InputDetection],
     results: &[crate::pipeline::ObjectResult],
     names: &dyn Fn(u32) -> Option<String>,
-    tau_deg: f64,
+    settings: &OutputSettings,
     latency_ms: f64,
 ) -> FrameOutputs {
     use crate::pipeline::Status;
+    let tau_deg = settings.tau_deg;
     let mut out = FrameOutputs {
         failures: PoseFailureArray {
             header: header.clone(),
@@ -265,7 +300,11 @@ pub fn frame_outputs(
             },
             id: input.id.clone(),
         };
-        if verdict == PoseFailure::ACCEPTED {
+        let passes = verdict == PoseFailure::ACCEPTED
+            || (settings.gate == GatePolicy::AllowNoDetector
+                && r.status == Status::NoDetector
+                && r.pose.is_some());
+        if passes {
             out.accepted.detections.push(det3.clone());
         } else {
             out.reestimate.push(ReestimationRequest {

@@ -8,6 +8,11 @@
 
 #[cfg(feature = "onnx")]
 pub mod convert;
+pub mod cooldown;
+#[cfg(feature = "ros2")]
+pub mod dds;
+#[cfg(feature = "onnx")]
+pub mod frame;
 pub mod msgs;
 pub mod schema;
 

@@ -1,0 +1,35 @@
+# Parameters of `metapose node` (ROS 2 params-file format). Start with
+#   metapose node --ros-args --params-file config/node.yaml [-p name:=value] [-r from:=to]
+# Paths are relative to the working directory. These values are the built-in defaults.
+metapose:
+  ros__parameters:
+    # Keypoint network (model card beside the .onnx) and failure detectors (<object>.yaml).
+    model: models/keypoints.yaml
+    detectors: config/detectors
+    # Rotation-error threshold τ of the detectors applied, degrees (5 or 10 are trained).
+    tau_deg: 5.0
+    # Per-object decision thresholds on the failure probability, replacing the trained t*:
+    #   thresholds:
+    #     ape: 0.3
+    # Who reaches ~/accepted: accepted_only (a detector accepted the pose) or
+    # allow_no_detector (also objects with a pose but no trained detector).
+    gate_policy: accepted_only
+    # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
+    image_transport: raw
+    # Frame matching: image ↔ detections within slop_ms; camera info within max age.
+    slop_ms: 5.0
+    max_camera_info_age_ms: 1000.0
+    sync_queue: 8
+    # Keep-last depths: inputs (best effort, sensor data) and outputs (reliable).
+    input_depth: 5
+    output_depth: 10
+    # onnxruntime intra-op threads.
+    threads: 2
+    # Publish ~/overlay/compressed (JPEG: box in verdict colour, keypoints, pose axes).
+    overlay: false
+    # Least time between two ~/reestimate requests for one object, s of image stamp.
+    reestimate_cooldown_s: 1.0
+    # Period of /diagnostics, s.
+    diagnostics_period_s: 1.0
+    # Talk on 127.0.0.1 only (nothing leaves the machine).
+    loopback_only: false

@@ -1,0 +1,652 @@
+//! The live ROS 2 node: image, camera_info and detections in; `~/pose_failures`,
+//! `~/detections_3d`, `~/accepted`, `~/reestimate`, `/diagnostics` and an optional overlay out.
+//!
+//! Two threads, data flowing one way. The input side (a tokio task on ros2-client) receives and
+//! decodes messages, matches them by stamp ([`crate::sync`]), hands frames to the worker through
+//! a [`mailbox::Mailbox`] where the newest frame wins, and publishes what the worker returns.
+//! The worker owns the [`Pipeline`] and runs exactly what `metapose replay` runs
+//! ([`crate::ros::frame`], [`crate::ros::convert`]); the node adds no pipeline code. Every
+//! detection that comes in leaves as one `PoseFailure`, scored or with the reason it was not
+//! (including frames dropped as stale). SIGINT/SIGTERM stop intake, flush what is pending and in
+//! flight, publish it, and exit.
+
+pub mod mailbox;
+pub mod params;
+pub mod stats;
+
+use std::collections::BTreeMap;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::Context as _;
+use futures::stream::{select_all, Stream, StreamExt};
+use ros2_client::Publisher;
+
+use crate::keypoints::KeypointNetwork;
+use crate::pipeline::{Pipeline, PipelineConfig};
+use crate::ros::convert::{
+    camera_from_info, compressed_to_rgb, frame_outputs, image_to_rgb, FrameOutputs, OutputSettings,
+};
+use crate::ros::cooldown::Cooldown;
+use crate::ros::dds::{self, resolve_name, DdsOptions};
+use crate::ros::frame::{axis_lengths_mm, FrameWork, InputSync, OverlayJob};
+use crate::ros::msgs::builtin_interfaces::Time;
+use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
+use crate::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
+use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+use crate::sync::{FrameSync, SyncConfig};
+use mailbox::{Mailbox, Next};
+use params::{ImageTransport, NodeParams, RosArgs};
+use stats::{percentiles, Stats};
+
+/// The node's identity and settings after `--ros-args`.
+#[derive(Debug, Clone)]
+pub struct NodeSetup {
+    /// Namespace, `/` or `/a/b`.
+    pub namespace: String,
+    /// Node name.
+    pub name: String,
+    /// Parameters.
+    pub params: NodeParams,
+    /// Remappings, both sides resolved (absolute names).
+    pub remaps: Vec<(String, String)>,
+}
+
+impl NodeSetup {
+    /// From the node's command-line arguments (`--ros-args …`).
+    ///
+    /// # Errors
+    /// A bad argument, params file or parameter.
+    pub fn from_args<S: AsRef<str>>(args: &[S]) -> Result<Self, params::ParamError> {
+        let ros = RosArgs::parse(args)?;
+        let namespace = ros.namespace.clone().unwrap_or_else(|| "/".into());
+        let name = ros.node_name.clone().unwrap_or_else(|| "metapose".into());
+        let params = NodeParams::resolve(&ros, &namespace, &name)?;
+        let remaps = ros
+            .remaps
+            .iter()
+            .map(|(f, t)| {
+                (
+                    resolve_name(f, &namespace, &name),
+                    resolve_name(t, &namespace, &name),
+                )
+            })
+            .collect();
+        Ok(Self {
+            namespace,
+            name,
+            params,
+            remaps,
+        })
+    }
+
+    /// The absolute topic a node-relative name (`image`, `~/accepted`, `/diagnostics`) maps to.
+    pub fn topic(&self, name: &str) -> String {
+        let resolved = resolve_name(name, &self.namespace, &self.name);
+        self.remaps
+            .iter()
+            .find(|(from, _)| *from == resolved)
+            .map(|(_, to)| to.clone())
+            .unwrap_or(resolved)
+    }
+
+    /// The compressed image topic: `<image>/compressed` after `image` is remapped (as
+    /// image_transport does), unless `image/compressed` itself is remapped.
+    pub fn compressed_image_topic(&self) -> String {
+        let own = resolve_name("image/compressed", &self.namespace, &self.name);
+        let mapped = self.topic("image/compressed");
+        if mapped != own {
+            mapped
+        } else {
+            format!("{}/compressed", self.topic("image"))
+        }
+    }
+
+    /// Fully qualified node name.
+    pub fn fqn(&self) -> String {
+        resolve_name("~", &self.namespace, &self.name)
+    }
+}
+
+/// What the node did, printed as JSON when it stops.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct NodeSummary {
+    /// Messages received per input.
+    pub received: BTreeMap<String, u64>,
+    /// Frames the pipeline ran.
+    pub frames_scored: u64,
+    /// Frames published (scored or not).
+    pub frames_published: u64,
+    /// Detections published, by status.
+    pub statuses: BTreeMap<String, u64>,
+    /// Inputs dropped or unusable, by reason.
+    pub problems: BTreeMap<String, u64>,
+    /// Image-in → results-out latency, median over the run, ms.
+    pub latency_p50_ms: Option<f64>,
+    /// Same, 99th percentile, ms.
+    pub latency_p99_ms: Option<f64>,
+}
+
+/// Per-detection statuses that mean bad input (counted as problems, not only as statuses).
+const INPUT_STATUSES: [&str; 2] = ["unknown_object", "bad_box"];
+
+/// Work the input side hands to the worker: what to run and when its image arrived.
+struct Job {
+    work: FrameWork,
+    received: Option<Instant>,
+}
+
+/// What the worker hands back.
+enum Done {
+    Outputs {
+        outputs: FrameOutputs,
+        statuses: Vec<&'static str>,
+        received: Option<Instant>,
+        scored: bool,
+    },
+    Overlay(CompressedImage),
+}
+
+enum Input {
+    Image(Box<Image>),
+    Compressed(Box<CompressedImage>),
+    Info(Box<CameraInfo>),
+    Detections(Box<Detection2DArray>),
+    Bad(&'static str, String),
+}
+
+type InputStream<'a> = Pin<Box<dyn Stream<Item = Input> + 'a>>;
+
+struct Outputs {
+    failures: Publisher<PoseFailureArray>,
+    detections_3d: Publisher<Detection3DArray>,
+    accepted: Publisher<Detection3DArray>,
+    reestimate: Publisher<ReestimationRequest>,
+    diagnostics: Publisher<DiagnosticArray>,
+    overlay: Option<Publisher<CompressedImage>>,
+}
+
+fn now_time() -> Time {
+    let ns = SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    Time::from_nanos(ns)
+}
+
+/// Loads the pipeline the parameters name.
+///
+/// # Errors
+/// A missing model or onnxruntime, or a detector file that cannot be read.
+pub fn load_pipeline(p: &NodeParams) -> anyhow::Result<Pipeline> {
+    let network = KeypointNetwork::load(&p.model, p.threads)?;
+    let mut pipeline = Pipeline::new(
+        network,
+        PipelineConfig {
+            tau_deg: p.tau_deg,
+            thresholds: p.thresholds.clone().into_iter().collect(),
+            ..Default::default()
+        },
+    );
+    for object in p.thresholds.keys() {
+        if pipeline
+            .network()
+            .card()
+            .objects
+            .iter()
+            .all(|o| &o.name != object)
+        {
+            anyhow::bail!("parameter thresholds.{object}: the model card has no such object");
+        }
+    }
+    if p.detectors.is_dir() {
+        let n = pipeline.load_detectors(&p.detectors)?;
+        tracing::info!(detectors = n, dir = %p.detectors.display(), "failure detectors loaded");
+    } else {
+        tracing::warn!(dir = %p.detectors.display(), "no detectors: every object is unscored (no_detector)");
+    }
+    Ok(pipeline)
+}
+
+/// Runs the node until SIGINT or SIGTERM; returns what it did.
+///
+/// # Errors
+/// The pipeline cannot be loaded or DDS cannot be set up. Bad input is never an error.
+pub fn run(setup: NodeSetup) -> anyhow::Result<NodeSummary> {
+    let pipeline = load_pipeline(&setup.params)?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    runtime.block_on(serve(setup, pipeline))
+}
+
+fn spawn_worker(
+    mut pipeline: Pipeline,
+    mailbox: Arc<Mailbox<Job, Job>>,
+    done: tokio::sync::mpsc::Sender<Done>,
+    settings: OutputSettings,
+    overlay: bool,
+) -> std::thread::JoinHandle<()> {
+    std::thread::Builder::new()
+        .name("metapose-worker".into())
+        .spawn(move || {
+            let card = pipeline.network().card().clone();
+            let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
+            let axis_mm = axis_lengths_mm(&card);
+            while let Some(next) = mailbox.take() {
+                let job = match next {
+                    Next::Frame(j) | Next::Unscorable(j) => j,
+                };
+                let header = job.work.header().clone();
+                let detections = match &job.work {
+                    FrameWork::Scorable { detections, .. } => detections.clone(),
+                    FrameWork::Unscorable { .. } => Vec::new(),
+                };
+                let ran = job.work.run(&mut pipeline).or_else(|e| {
+                    // The network failed on the whole frame: its detections leave unscored.
+                    tracing::error!(error = %e, "keypoint network failed on a frame");
+                    FrameWork::Unscorable {
+                        header: header.clone(),
+                        detections,
+                        status: crate::pipeline::Status::BadInput(format!("network_failed: {e}")),
+                    }
+                    .run(&mut pipeline)
+                });
+                let Ok(mut ran) = ran else { continue };
+                let scored = ran.scene.is_some();
+                let latency_ms = job
+                    .received
+                    .map(|t| t.elapsed().as_secs_f64() * 1e3)
+                    .unwrap_or(0.0);
+                let outputs = frame_outputs(
+                    &header,
+                    &ran.detections,
+                    &ran.results,
+                    &names,
+                    &settings,
+                    latency_ms,
+                );
+                let job_overlay = if overlay {
+                    OverlayJob::new(&mut ran, &outputs, &axis_mm)
+                } else {
+                    None
+                };
+                let statuses = ran.results.iter().map(|r| r.status.name()).collect();
+                let sent = done.blocking_send(Done::Outputs {
+                    outputs,
+                    statuses,
+                    received: job.received,
+                    scored,
+                });
+                if sent.is_err() {
+                    break;
+                }
+                if let Some(img) = job_overlay.and_then(OverlayJob::encode) {
+                    let _ = done.blocking_send(Done::Overlay(img));
+                }
+            }
+        })
+        .expect("spawning a thread")
+}
+
+/// Shutdown on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    #[cfg(unix)]
+    {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = tokio::signal::ctrl_c().await;
+}
+
+/// The input side: state it owns while the node runs.
+struct Intake {
+    sync: InputSync,
+    mailbox: Arc<Mailbox<Job, Job>>,
+    received_at: BTreeMap<u64, Instant>,
+    stats: Stats,
+}
+
+impl Intake {
+    fn submit(&mut self, events: Vec<crate::ros::frame::InputEvent>) {
+        for ev in events {
+            let work = match FrameWork::from_event(ev) {
+                Ok(w) => w,
+                Err(reason) => {
+                    self.stats
+                        .problem(reason, "an image found no detections within the slop");
+                    continue;
+                }
+            };
+            let stamp = work.header().stamp.to_nanos();
+            let job = Job {
+                received: self.received_at.get(&stamp).copied(),
+                work,
+            };
+            match job.work {
+                FrameWork::Scorable { .. } => {
+                    if let Some(stale) = self.mailbox.put_frame(job) {
+                        self.stats.problem(
+                            "stale_frame",
+                            "a newer frame arrived before the network was free; the older one is reported unscored",
+                        );
+                        let FrameWork::Scorable {
+                            header, detections, ..
+                        } = stale.work
+                        else {
+                            unreachable!("only scorable work goes in the frame slot")
+                        };
+                        self.unscorable(Job {
+                            work: FrameWork::Unscorable {
+                                header,
+                                detections,
+                                status: crate::pipeline::Status::BadInput(
+                                    "stale_frame: dropped for a newer frame while the network was busy"
+                                        .into(),
+                                ),
+                            },
+                            received: stale.received,
+                        });
+                    }
+                }
+                FrameWork::Unscorable { ref status, .. } => {
+                    let reason = match status {
+                        crate::pipeline::Status::BadInput(s) => {
+                            s.split(':').next().unwrap_or("bad_input").to_string()
+                        }
+                        other => other.name().to_string(),
+                    };
+                    // Bad images and camera infos were counted when they arrived.
+                    if reason != "bad_image" && reason != "bad_camera_info" {
+                        self.stats
+                            .problem(&reason, &format!("detections not scored: {status:?}"));
+                    }
+                    self.unscorable(job);
+                }
+            }
+        }
+        while self.received_at.len() > 256 {
+            self.received_at.pop_first();
+        }
+    }
+
+    fn unscorable(&mut self, job: Job) {
+        if self.mailbox.put_unscorable(job).is_err() {
+            self.stats.problem(
+                "worker_backlog",
+                "unscorable work queue full; these detections are not reported",
+            );
+        }
+    }
+
+    fn on_input(&mut self, input: Input) {
+        let events = match input {
+            Input::Bad(topic, why) => {
+                self.stats.problem(
+                    &format!("bad_message:{topic}"),
+                    &format!("a message on {topic} does not deserialise: {why}"),
+                );
+                return;
+            }
+            Input::Image(img) => {
+                self.stats.received("image");
+                let stamp = img.header.stamp.to_nanos();
+                self.received_at.insert(stamp, Instant::now());
+                let rgb = image_to_rgb(&img).map_err(|e| {
+                    self.stats.problem(e.name(), &e.to_string());
+                    e.to_string()
+                });
+                self.sync.push_image(stamp, (img.header, rgb))
+            }
+            Input::Compressed(img) => {
+                self.stats.received("image");
+                let stamp = img.header.stamp.to_nanos();
+                self.received_at.insert(stamp, Instant::now());
+                let rgb = compressed_to_rgb(&img).map_err(|e| {
+                    self.stats.problem(e.name(), &e.to_string());
+                    e.to_string()
+                });
+                self.sync.push_image(stamp, (img.header, rgb))
+            }
+            Input::Info(info) => {
+                self.stats.received("camera_info");
+                if let Err(e) = camera_from_info(&info) {
+                    self.stats.problem(e.name(), &e.to_string());
+                }
+                self.sync.push_info(info.header.stamp.to_nanos(), *info)
+            }
+            Input::Detections(d) => {
+                self.stats.received("detections");
+                let stamp = d.header.stamp.to_nanos();
+                self.sync.push_detections(stamp, (d.header.clone(), *d))
+            }
+        };
+        self.submit(events);
+    }
+}
+
+async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSummary> {
+    let p = &setup.params;
+    let context = DdsOptions::from_env(p.loopback_only)?.context()?;
+    let mut node = dds::new_node(&context, &setup.namespace, &setup.name)?;
+    let input_qos = dds::sensor_qos(p.input_depth);
+    let output_qos = dds::reliable_qos(p.output_depth);
+    let (image_sub, compressed_sub) = match p.image_transport {
+        ImageTransport::Raw => (
+            Some(dds::subscription::<Image>(
+                &mut node,
+                &setup.topic("image"),
+                input_qos.clone(),
+            )?),
+            None,
+        ),
+        ImageTransport::Compressed => (
+            None,
+            Some(dds::subscription::<CompressedImage>(
+                &mut node,
+                &setup.compressed_image_topic(),
+                input_qos.clone(),
+            )?),
+        ),
+    };
+    let info_sub =
+        dds::subscription::<CameraInfo>(&mut node, &setup.topic("camera_info"), input_qos.clone())?;
+    let det_sub = dds::subscription::<Detection2DArray>(
+        &mut node,
+        &setup.topic("detections"),
+        input_qos.clone(),
+    )?;
+    let out = Outputs {
+        failures: dds::publisher(
+            &mut node,
+            &setup.topic("~/pose_failures"),
+            output_qos.clone(),
+        )?,
+        detections_3d: dds::publisher(
+            &mut node,
+            &setup.topic("~/detections_3d"),
+            output_qos.clone(),
+        )?,
+        accepted: dds::publisher(&mut node, &setup.topic("~/accepted"), output_qos.clone())?,
+        reestimate: dds::publisher(&mut node, &setup.topic("~/reestimate"), output_qos.clone())?,
+        diagnostics: dds::publisher(&mut node, &setup.topic("/diagnostics"), output_qos.clone())?,
+        overlay: if p.overlay {
+            Some(dds::publisher(
+                &mut node,
+                &setup.topic("~/overlay/compressed"),
+                dds::sensor_qos(2),
+            )?)
+        } else {
+            None
+        },
+    };
+    let spinner = node
+        .spinner()
+        .map_err(|e| anyhow::anyhow!("ros2-client spinner: {e:?}"))?;
+    tokio::spawn(spinner.spin());
+
+    let mut streams: Vec<InputStream<'_>> = vec![
+        Box::pin(info_sub.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Info(Box::new(m)),
+            Err(e) => Input::Bad("camera_info", e.to_string()),
+        })),
+        Box::pin(det_sub.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Detections(Box::new(m)),
+            Err(e) => Input::Bad("detections", e.to_string()),
+        })),
+    ];
+    if let Some(s) = &image_sub {
+        streams.push(Box::pin(s.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Image(Box::new(m)),
+            Err(e) => Input::Bad("image", e.to_string()),
+        })));
+    }
+    if let Some(s) = &compressed_sub {
+        streams.push(Box::pin(s.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Compressed(Box::new(m)),
+            Err(e) => Input::Bad("image", e.to_string()),
+        })));
+    }
+    let mut inputs = select_all(streams);
+
+    let mailbox = Arc::new(Mailbox::new(256));
+    let (done_tx, mut done_rx) = tokio::sync::mpsc::channel::<Done>(16);
+    let settings = OutputSettings {
+        tau_deg: p.tau_deg,
+        gate: p.gate_policy,
+    };
+    let worker = spawn_worker(pipeline, mailbox.clone(), done_tx, settings, p.overlay);
+    let mut intake = Intake {
+        sync: FrameSync::new(SyncConfig {
+            slop_ns: (p.slop_ms * 1e6).round() as u64,
+            max_info_age_ns: (p.max_camera_info_age_ms * 1e6).round() as u64,
+            queue: p.sync_queue,
+        }),
+        mailbox: mailbox.clone(),
+        received_at: BTreeMap::new(),
+        stats: Stats::new(),
+    };
+    let mut cooldown = Cooldown::new(p.reestimate_cooldown_s);
+    let mut latencies: Vec<f64> = Vec::new();
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(p.diagnostics_period_s));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let fqn = setup.fqn();
+    tracing::info!(
+        node = %fqn,
+        image = %match p.image_transport {
+            ImageTransport::Raw => setup.topic("image"),
+            ImageTransport::Compressed => setup.compressed_image_topic(),
+        },
+        camera_info = %setup.topic("camera_info"),
+        detections = %setup.topic("detections"),
+        outputs = %setup.topic("~/pose_failures"),
+        "metapose node running"
+    );
+    let shutdown = shutdown_signal();
+    tokio::pin!(shutdown);
+    let mut publish = |done: Done, stats: &mut Stats| match done {
+        Done::Overlay(img) => {
+            if let Some(p) = &out.overlay {
+                if let Err(e) = p.publish(img) {
+                    stats.problem("publish_failed", &format!("overlay: {e:?}"));
+                }
+            }
+        }
+        Done::Outputs {
+            outputs,
+            statuses,
+            received,
+            scored,
+        } => {
+            let results = [
+                out.detections_3d
+                    .publish(outputs.detections_3d)
+                    .err()
+                    .map(|e| format!("{e:?}")),
+                out.accepted
+                    .publish(outputs.accepted)
+                    .err()
+                    .map(|e| format!("{e:?}")),
+                out.failures
+                    .publish(outputs.failures)
+                    .err()
+                    .map(|e| format!("{e:?}")),
+            ];
+            for e in results.into_iter().flatten() {
+                stats.problem("publish_failed", &e);
+            }
+            let (requests, held) = cooldown.filter(outputs.reestimate);
+            stats.reestimate_suppressed += held;
+            for r in requests {
+                stats.reestimate_sent += 1;
+                if let Err(e) = out.reestimate.publish(r) {
+                    stats.problem("publish_failed", &format!("reestimate: {e:?}"));
+                }
+            }
+            for s in statuses.iter().filter(|s| INPUT_STATUSES.contains(s)) {
+                stats.problem(
+                    s,
+                    "a detection could not be scored (unknown class or bad box)",
+                );
+            }
+            let latency = received.map(|t| t.elapsed().as_secs_f64() * 1e3);
+            if scored {
+                stats.frames_scored += 1;
+                if let Some(l) = latency {
+                    if latencies.len() < 1 << 20 {
+                        latencies.push(l);
+                    }
+                }
+            }
+            stats.published(latency.filter(|_| scored), statuses.into_iter());
+        }
+    };
+    loop {
+        tokio::select! {
+            _ = &mut shutdown => break,
+            Some(input) = inputs.next() => intake.on_input(input),
+            Some(done) = done_rx.recv() => publish(done, &mut intake.stats),
+            _ = tick.tick() => {
+                let d = intake.stats.report(&fqn, now_time());
+                if let Err(e) = out.diagnostics.publish(d) {
+                    tracing::warn!(error = ?e, "diagnostics not published");
+                }
+            }
+        }
+    }
+    tracing::info!("stopping: flushing pending inputs and the frame in flight");
+    let pending = intake.sync.flush();
+    intake.submit(pending);
+    mailbox.close();
+    while let Some(done) = done_rx.recv().await {
+        publish(done, &mut intake.stats);
+    }
+    let _ = worker.join();
+    let d = intake.stats.report(&fqn, now_time());
+    let _ = out.diagnostics.publish(d);
+    // Give reliable writers a moment to deliver the last samples before the participant goes.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let s = &intake.stats;
+    let lat = percentiles(&mut latencies);
+    Ok(NodeSummary {
+        received: s
+            .received
+            .iter()
+            .map(|(k, v)| (k.to_string(), *v))
+            .collect(),
+        frames_scored: s.frames_scored,
+        frames_published: s.frames_published,
+        statuses: s.statuses.clone(),
+        problems: s.problems.clone(),
+        latency_p50_ms: lat.map(|l| l.0),
+        latency_p99_ms: lat.map(|l| l.1),
+    })
+}

@@ -1,0 +1,305 @@
+//! From matched ROS inputs to published outputs, the steps the live node and the bag replay
+//! share: a [`SyncEvent`] becomes a [`FrameWork`] (a frame to score, or detections that cannot
+//! be scored and why), the pipeline runs it into a [`RanFrame`], and [`OverlayJob`] draws the
+//! overlay image. Whatever transport feeds it (DDS or a bag), a frame is treated identically.
+
+use std::collections::BTreeMap;
+
+use image::RgbImage;
+use nalgebra::Point2;
+
+use super::convert::{camera_from_info, detections_from_msg, FrameOutputs, InputDetection};
+use super::msgs::metapose_msgs::PoseFailure;
+use super::msgs::sensor_msgs::{CameraInfo, CompressedImage};
+use super::msgs::std_msgs::Header;
+use super::msgs::vision_msgs::Detection2DArray;
+use crate::camera::Camera;
+use crate::geometry::Pose;
+use crate::keypoints::{ModelCard, NetworkError, RgbView};
+use crate::overlay::{self, OverlayObject};
+use crate::pipeline::{Frame, ObjectResult, Pipeline, Status};
+use crate::sync::{FrameSync, SyncEvent};
+
+/// A decoded image (or why it could not be decoded) with its header.
+pub type ImageIn = (Header, Result<RgbImage, String>);
+/// A detection array with its header.
+pub type DetectionsIn = (Header, Detection2DArray);
+/// The stamp matcher over ROS inputs.
+pub type InputSync = FrameSync<ImageIn, CameraInfo, DetectionsIn>;
+/// A matcher event over ROS inputs.
+pub type InputEvent = SyncEvent<ImageIn, CameraInfo, DetectionsIn>;
+
+/// What one matcher event asks for.
+#[derive(Debug)]
+pub enum FrameWork {
+    /// A complete frame to run through the pipeline.
+    Scorable {
+        /// The image's header (outputs copy it).
+        header: Header,
+        /// The image, 8-bit RGB.
+        image: RgbImage,
+        /// Intrinsics of the frame.
+        camera: Camera,
+        /// The detections, input order.
+        detections: Vec<InputDetection>,
+    },
+    /// Detections that cannot be scored (no image, bad image, no or bad camera info, dropped).
+    Unscorable {
+        /// The header of the image, or of the detections when there is no image.
+        header: Header,
+        /// The detections, input order.
+        detections: Vec<InputDetection>,
+        /// Why (a [`Status::BadInput`] whose text starts with the reason's name).
+        status: Status,
+    },
+}
+
+impl FrameWork {
+    /// The work a matcher event asks for; `Err(reason)` for an image that found no detections
+    /// (nothing to report, only to count).
+    pub fn from_event(ev: InputEvent) -> Result<Self, &'static str> {
+        match ev {
+            SyncEvent::Frame {
+                image: (header, rgb),
+                info,
+                detections: (_, dets),
+                ..
+            } => {
+                let detections = detections_from_msg(&dets);
+                Ok(match (rgb, camera_from_info(&info)) {
+                    (Ok(image), Ok(camera)) => FrameWork::Scorable {
+                        header,
+                        image,
+                        camera,
+                        detections,
+                    },
+                    (Err(why), _) => {
+                        tracing::warn!(%why, "image could not be used");
+                        FrameWork::Unscorable {
+                            header,
+                            detections,
+                            status: Status::BadInput(format!("bad_image: {why}")),
+                        }
+                    }
+                    (_, Err(e)) => {
+                        tracing::warn!(error = %e, "camera_info could not be used");
+                        FrameWork::Unscorable {
+                            header,
+                            detections,
+                            status: Status::BadInput(format!("bad_camera_info: {e}")),
+                        }
+                    }
+                })
+            }
+            SyncEvent::NoCameraInfo {
+                detections: (header, dets),
+                ..
+            } => Ok(FrameWork::Unscorable {
+                header,
+                detections: detections_from_msg(&dets),
+                status: Status::BadInput("no_camera_info: no camera info near this stamp".into()),
+            }),
+            SyncEvent::Dropped {
+                detections: Some((header, dets)),
+                reason,
+                ..
+            } => Ok(FrameWork::unscorable(
+                header,
+                &dets,
+                &format!("{reason}: no image matched these detections"),
+            )),
+            SyncEvent::Dropped {
+                detections: None,
+                reason,
+                ..
+            } => Err(reason),
+        }
+    }
+
+    /// Detections reported unscored with `reason` (`"<name>: <detail>"`).
+    pub fn unscorable(header: Header, dets: &Detection2DArray, reason: &str) -> Self {
+        FrameWork::Unscorable {
+            header,
+            detections: detections_from_msg(dets),
+            status: Status::BadInput(reason.to_string()),
+        }
+    }
+
+    /// The header outputs will copy.
+    pub fn header(&self) -> &Header {
+        match self {
+            FrameWork::Scorable { header, .. } | FrameWork::Unscorable { header, .. } => header,
+        }
+    }
+
+    /// Runs the pipeline (scorable work) or fills in unscored results (the rest).
+    ///
+    /// # Errors
+    /// [`NetworkError`] when the network fails on the whole frame.
+    pub fn run(self, pipeline: &mut Pipeline) -> Result<RanFrame, NetworkError> {
+        match self {
+            FrameWork::Unscorable {
+                header,
+                detections,
+                status,
+            } => {
+                let card = pipeline.network().card();
+                let results = detections
+                    .iter()
+                    .enumerate()
+                    .map(|(i, d)| ObjectResult::empty(i, &d.detection, card, status.clone()))
+                    .collect();
+                Ok(RanFrame {
+                    header,
+                    detections,
+                    results,
+                    scene: None,
+                })
+            }
+            FrameWork::Scorable {
+                header,
+                image,
+                camera,
+                detections,
+            } => {
+                let boxes: Vec<_> = detections.iter().map(|d| d.detection.clone()).collect();
+                let (w, h) = (image.width() as usize, image.height() as usize);
+                let results = pipeline.process(&Frame {
+                    image: RgbView {
+                        width: w,
+                        height: h,
+                        stride: 3 * w,
+                        data: image.as_raw(),
+                    },
+                    camera: &camera,
+                    detections: &boxes,
+                })?;
+                Ok(RanFrame {
+                    header,
+                    detections,
+                    results,
+                    scene: Some((image, camera)),
+                })
+            }
+        }
+    }
+}
+
+/// A frame after the pipeline: one result per detection, input order.
+#[derive(Debug)]
+pub struct RanFrame {
+    /// The image's header.
+    pub header: Header,
+    /// The detections.
+    pub detections: Vec<InputDetection>,
+    /// One result per detection.
+    pub results: Vec<ObjectResult>,
+    /// Image and camera, when the frame was scorable.
+    pub scene: Option<(RgbImage, Camera)>,
+}
+
+impl RanFrame {
+    /// Time inside the keypoint network for this frame, µs.
+    pub fn network_us(&self) -> f64 {
+        self.results.iter().map(|r| r.timings.keypoints_us).sum()
+    }
+}
+
+/// Everything needed to draw one frame's overlay, detached from the pipeline so that another
+/// thread can draw and encode it.
+#[derive(Debug)]
+pub struct OverlayJob {
+    header: Header,
+    image: RgbImage,
+    camera: Camera,
+    items: Vec<OverlayItem>,
+}
+
+#[derive(Debug)]
+struct OverlayItem {
+    bbox_px: [f64; 4],
+    colour: image::Rgb<u8>,
+    keypoints: Vec<(Point2<f64>, f64)>,
+    pose: Option<Pose>,
+    axis_mm: f64,
+}
+
+/// Length of the drawn pose axes per object id, mm (0.6 × the farthest keypoint's radius).
+pub fn axis_lengths_mm(card: &ModelCard) -> BTreeMap<u32, f64> {
+    card.objects
+        .iter()
+        .map(|o| {
+            let r = o.keypoints().iter().map(|k| k.norm()).fold(0.0, f64::max);
+            (o.id, 0.6 * r)
+        })
+        .collect()
+}
+
+impl OverlayJob {
+    /// The overlay of a scored frame (`None` for unscorable work); takes the frame's image.
+    pub fn new(
+        frame: &mut RanFrame,
+        outputs: &FrameOutputs,
+        axis_mm: &BTreeMap<u32, f64>,
+    ) -> Option<Self> {
+        let (image, camera) = frame.scene.take()?;
+        let items = frame
+            .results
+            .iter()
+            .zip(&outputs.failures.objects)
+            .map(|(r, f)| OverlayItem {
+                bbox_px: f.bbox.to_xywh(),
+                colour: match f.verdict {
+                    PoseFailure::ACCEPTED => overlay::ACCEPTED,
+                    PoseFailure::REJECTED => overlay::REJECTED,
+                    _ => overlay::UNSCORED,
+                },
+                keypoints: r.keypoints.clone(),
+                pose: r.pose,
+                axis_mm: r
+                    .obj_id
+                    .and_then(|id| axis_mm.get(&id).copied())
+                    .unwrap_or(50.0),
+            })
+            .collect();
+        Some(Self {
+            header: frame.header.clone(),
+            image,
+            camera,
+            items,
+        })
+    }
+
+    /// Draws the overlay and encodes it as a JPEG (quality 85) CompressedImage with the
+    /// frame's header; `None` (logged) when encoding fails.
+    pub fn encode(mut self) -> Option<CompressedImage> {
+        let objects: Vec<OverlayObject<'_>> = self
+            .items
+            .iter()
+            .map(|o| OverlayObject {
+                bbox_px: o.bbox_px,
+                colour: o.colour,
+                keypoints: &o.keypoints,
+                min_confidence: 0.3,
+                pose: o.pose.as_ref(),
+                axis_mm: o.axis_mm,
+            })
+            .collect();
+        overlay::draw(&mut self.image, &self.camera, &objects);
+        let mut data = Vec::new();
+        let encoded =
+            image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::Cursor::new(&mut data), 85)
+                .encode_image(&self.image);
+        match encoded {
+            Ok(()) => Some(CompressedImage {
+                header: self.header,
+                format: "jpeg".into(),
+                data,
+            }),
+            Err(e) => {
+                tracing::warn!(error = %e, "overlay not encoded");
+                None
+            }
+        }
+    }
+}

@@ -1,0 +1,397 @@
+//! The live node over real DDS on loopback, driven the way a robot drives it: `metapose bag
+//! play` publishes a bag, `metapose node` answers, `metapose bag record` captures its outputs.
+//!
+//! - The demo bag played into the node gives, frame for frame, the same outputs as `metapose
+//!   replay` of the same bag (the shipped network and detectors).
+//! - A bag of bad inputs (wrong encoding, short data, K all zeros or NaN, late camera info,
+//!   unknown classes, boxes off the image or NaN, undecodable payloads, a burst faster than the
+//!   network): every reason is counted, the node stays up, the next good frame is scored.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use common::live::{domain, last_json, messages, Proc};
+use metapose::bag::{BagOptions, BagReader, BagWriter};
+use metapose::ros::msgs::builtin_interfaces::Time;
+use metapose::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
+use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use metapose::ros::msgs::std_msgs::Header;
+use metapose::ros::msgs::vision_msgs::{BoundingBox2D, Detection2DArray, Detection3DArray};
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("metapose-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+const NODE_INPUTS: [&str; 4] = [
+    "-r",
+    "image:=/camera/image_raw",
+    "-r",
+    "camera_info:=/camera/camera_info",
+];
+
+/// Records the node's outputs while `bag` is played into it; returns (node summary, results).
+fn drive(dir: &Path, bag: &Path, node_params: &[&str], rate: &str) -> (serde_json::Value, PathBuf) {
+    let d = domain();
+    let recorded = dir.join("recorded.mcap");
+    let rec = Proc::start(
+        "record",
+        dir,
+        d,
+        &[
+            "bag",
+            "record",
+            "-o",
+            recorded.to_str().unwrap(),
+            "--loopback-only",
+        ],
+    );
+    let mut args = vec!["node", "--ros-args", "-p", "loopback_only:=true"];
+    args.extend(NODE_INPUTS);
+    args.extend(node_params);
+    let mut node = Proc::start("node", dir, d, &args);
+    node.wait_for_log("metapose node running", Duration::from_secs(60));
+    // Let the recorder and the node match each other's endpoints before any output exists.
+    std::thread::sleep(Duration::from_secs(2));
+    let play = Proc::start(
+        "play",
+        dir,
+        d,
+        &[
+            "bag",
+            "play",
+            bag.to_str().unwrap(),
+            "--loopback-only",
+            "--rate",
+            rate,
+            "--wait-for-subscribers",
+            "20",
+            "--topics",
+            "/camera/image_raw,/camera/image_raw/compressed,/camera/camera_info,/detections",
+        ],
+    );
+    let played = last_json(&play.success(Duration::from_secs(300)));
+    assert_eq!(
+        played["unmatched_topics"].as_array().map(Vec::len),
+        Some(0),
+        "node did not subscribe to every input: {played}"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    node.interrupt();
+    let summary = last_json(&node.success(Duration::from_secs(60)));
+    std::thread::sleep(Duration::from_secs(1));
+    rec.interrupt();
+    rec.success(Duration::from_secs(30));
+    (summary, recorded)
+}
+
+fn by_stamp<T>(items: Vec<T>, header: impl Fn(&T) -> &Header) -> BTreeMap<u64, Vec<T>> {
+    let mut out: BTreeMap<u64, Vec<T>> = BTreeMap::new();
+    for i in items {
+        out.entry(header(&i).stamp.to_nanos()).or_default().push(i);
+    }
+    out
+}
+
+#[test]
+fn node_fed_by_bag_play_answers_like_replay() {
+    let dir = tmp("node-e2e");
+    let demo = common::repo().join("bags/demo.mcap");
+    let (summary, recorded) = drive(&dir, &demo, &["-p", "image_transport:=compressed"], "0.5");
+    assert_eq!(summary["received"]["image"], 100, "{summary}");
+    assert_eq!(summary["frames_scored"], 100, "{summary}");
+    assert_eq!(summary["problems"], serde_json::json!({}), "{summary}");
+
+    let replayed = dir.join("replayed.mcap");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_metapose"))
+        .args([
+            "replay",
+            demo.to_str().unwrap(),
+            "--out",
+            replayed.to_str().unwrap(),
+        ])
+        .args(["--no-overlays"])
+        .current_dir(common::repo())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let topic = |t: &str| format!("/metapose/{t}");
+    let live = by_stamp(
+        messages::<PoseFailureArray>(&recorded, &topic("pose_failures")),
+        |m| &m.header,
+    );
+    let offline = by_stamp(
+        messages::<PoseFailureArray>(&replayed, &topic("pose_failures")),
+        |m| &m.header,
+    );
+    assert_eq!(live.len(), 100);
+    assert_eq!(
+        live.keys().collect::<Vec<_>>(),
+        offline.keys().collect::<Vec<_>>()
+    );
+    let mut objects = 0;
+    for (stamp, l) in &live {
+        let mut l = l.clone();
+        assert_eq!(l.len(), 1, "one PoseFailureArray per frame at {stamp}");
+        assert!(l[0].latency_ms > 0.0);
+        l[0].latency_ms = 0.0;
+        objects += l[0].objects.len();
+        // Same verdicts, probabilities, poses, statuses: bit for bit (NaN where unscored).
+        assert_eq!(
+            format!("{:?}", l[0]),
+            format!("{:?}", offline[stamp][0]),
+            "frame {stamp} differs"
+        );
+    }
+    assert_eq!(objects, 538);
+    for t in ["detections_3d", "accepted"] {
+        let live = by_stamp(messages::<Detection3DArray>(&recorded, &topic(t)), |m| {
+            &m.header
+        });
+        let offline = by_stamp(messages::<Detection3DArray>(&replayed, &topic(t)), |m| {
+            &m.header
+        });
+        assert_eq!(
+            format!("{live:?}"),
+            format!("{offline:?}"),
+            "{t} differs between node and replay"
+        );
+    }
+    let live: Vec<_> = messages::<ReestimationRequest>(&recorded, &topic("reestimate"));
+    let offline: Vec<_> = messages::<ReestimationRequest>(&replayed, &topic("reestimate"));
+    assert!(!live.is_empty());
+    assert_eq!(
+        format!("{live:?}"),
+        format!("{offline:?}"),
+        "reestimate differs"
+    );
+    let diagnostics = messages::<metapose::ros::msgs::diagnostic_msgs::DiagnosticArray>(
+        &recorded,
+        "/diagnostics",
+    );
+    assert!(diagnostics.len() >= 10, "diagnostics once a second");
+    let last = &diagnostics.last().unwrap().status[0];
+    assert!(last
+        .values
+        .iter()
+        .any(|kv| kv.key == "frames_scored" && kv.value == "100"));
+    assert!(
+        last.values.iter().any(|kv| kv.key == "latency_p50_ms")
+            || diagnostics.iter().any(|d| d.status[0]
+                .values
+                .iter()
+                .any(|kv| kv.key == "latency_p50_ms"))
+    );
+}
+
+/// The first frame of the demo bag: its JPEG, camera info and detections.
+fn demo_frame() -> (CompressedImage, CameraInfo, Detection2DArray) {
+    let demo = common::repo().join("bags/demo.mcap");
+    let (mut img, mut info, mut dets) = (None, None, None);
+    for m in BagReader::open(&demo).unwrap() {
+        let m = m.unwrap();
+        match &*m.topic {
+            "/camera/image_raw/compressed" if img.is_none() => img = Some(m.decode().unwrap()),
+            "/camera/camera_info" if info.is_none() => info = Some(m.decode().unwrap()),
+            "/detections" if dets.is_none() => dets = Some(m.decode().unwrap()),
+            _ => {}
+        }
+        if img.is_some() && info.is_some() && dets.is_some() {
+            break;
+        }
+    }
+    (img.unwrap(), info.unwrap(), dets.unwrap())
+}
+
+#[test]
+fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
+    let dir = tmp("node-bad");
+    let (jpeg, info, dets) = demo_frame();
+    let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
+    let (w, h) = rgb.dimensions();
+    let raw = Image {
+        header: Header::default(),
+        height: h,
+        width: w,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: 3 * w,
+        data: rgb.into_raw(),
+    };
+    let stamp = |s: f64| Time::from_nanos(1_800_000_000_000_000_000 + (s * 1e9) as u64);
+    let hdr = |s: f64| Header {
+        stamp: stamp(s),
+        frame_id: "camera".into(),
+    };
+    let bag_path = dir.join("bad.mcap");
+    let mut bag = BagWriter::create(&bag_path, BagOptions::default()).unwrap();
+    let ci = bag.channel::<CameraInfo>("/camera/camera_info").unwrap();
+    let im = bag.channel::<Image>("/camera/image_raw").unwrap();
+    let de = bag.channel::<Detection2DArray>("/detections").unwrap();
+    let mut log_ns = 1_000_000_000u64;
+    let put_info = |bag: &mut BagWriter, s: f64, k: [f64; 9], log: u64| {
+        let mut i = info.clone();
+        i.header = hdr(s);
+        i.k = k;
+        bag.write(ci, log, &i).unwrap();
+    };
+    let frame = |bag: &mut BagWriter, s: f64, image: &Image, d: &Detection2DArray, log: u64| {
+        let mut image = image.clone();
+        image.header = hdr(s);
+        let mut d = d.clone();
+        d.header = hdr(s);
+        bag.write(im, log, &image).unwrap();
+        bag.write(de, log, &d).unwrap();
+    };
+    let step = 200_000_000u64; // 0.2 s of playback between frames: the network keeps up.
+                               // 0.0: a good frame.
+    put_info(&mut bag, 0.0, info.k, log_ns);
+    frame(&mut bag, 0.0, &raw, &dets, log_ns);
+    log_ns += step;
+    // 0.1: an encoding metapose does not read.
+    let mut yuv = raw.clone();
+    yuv.encoding = "yuv422".into();
+    frame(&mut bag, 0.1, &yuv, &dets, log_ns);
+    log_ns += step;
+    // 0.2: data shorter than step × height.
+    let mut short = raw.clone();
+    short.data.truncate(short.data.len() / 2);
+    frame(&mut bag, 0.2, &short, &dets, log_ns);
+    log_ns += step;
+    // 0.3: K all zeros; 0.4: K with NaN.
+    put_info(&mut bag, 0.3, [0.0; 9], log_ns);
+    frame(&mut bag, 0.3, &raw, &dets, log_ns);
+    log_ns += step;
+    let mut nan_k = info.k;
+    nan_k[0] = f64::NAN;
+    put_info(&mut bag, 0.4, nan_k, log_ns);
+    frame(&mut bag, 0.4, &raw, &dets, log_ns);
+    log_ns += step;
+    // 0.5: good K again; an unknown class, a box off the image, a NaN box, one good detection.
+    put_info(&mut bag, 0.5, info.k, log_ns);
+    let mut odd = dets.clone();
+    odd.detections.truncate(1);
+    let mut unknown = odd.detections[0].clone();
+    unknown.id = "unknown".into();
+    unknown.results[0].hypothesis.class_id = "banana".into();
+    let mut off = odd.detections[0].clone();
+    off.id = "off".into();
+    off.bbox = BoundingBox2D::from_xywh([-900.0, -900.0, 20.0, 20.0]);
+    let mut nan = odd.detections[0].clone();
+    nan.id = "nan".into();
+    nan.bbox = BoundingBox2D::from_xywh([f64::NAN, 10.0, 30.0, 30.0]);
+    odd.detections.extend([unknown, off, nan]);
+    frame(&mut bag, 0.5, &raw, &odd, log_ns);
+    log_ns += step;
+    // 0.6: a payload that is not an Image at all, and detections that find no image.
+    bag.write_payload(im, log_ns, &[0, 1, 0, 0, 7, 7, 7])
+        .unwrap();
+    let mut orphan = dets.clone();
+    orphan.header = hdr(0.6);
+    bag.write(de, log_ns, &orphan).unwrap();
+    log_ns += step;
+    // 3.0: camera info is 2.5 s old: too late.
+    frame(&mut bag, 3.0, &raw, &dets, log_ns);
+    log_ns += step;
+    // 4.5 …: a burst of 12 frames 1 ms apart, far faster than the network.
+    put_info(&mut bag, 4.5, info.k, log_ns);
+    for i in 0..12 {
+        frame(
+            &mut bag,
+            4.5 + 0.01 * i as f64,
+            &raw,
+            &dets,
+            log_ns + i * 1_000_000,
+        );
+    }
+    log_ns += step * 3;
+    // 6.0: a good frame after all of it.
+    put_info(&mut bag, 6.0, info.k, log_ns);
+    frame(&mut bag, 6.0, &raw, &dets, log_ns);
+    bag.finish().unwrap();
+
+    let (summary, recorded) = drive(&dir, &bag_path, &[], "1.0");
+    let problems = &summary["problems"];
+    for reason in [
+        "bad_encoding",
+        "bad_image_size",
+        "bad_camera_info",
+        "no_camera_info",
+        "bad_message:image",
+        "stale_frame",
+        "unknown_object",
+        "bad_box",
+    ] {
+        assert!(
+            problems[reason].as_u64().unwrap_or(0) >= 1,
+            "{reason} not counted: {summary}"
+        );
+    }
+    let failures = by_stamp(
+        messages::<PoseFailureArray>(&recorded, "/metapose/pose_failures"),
+        |m| &m.header,
+    );
+    let status_at = |s: f64| -> Vec<(String, String)> {
+        failures[&stamp(s).to_nanos()][0]
+            .objects
+            .iter()
+            .map(|o| {
+                (
+                    o.status.clone(),
+                    o.reason.split(':').next().unwrap_or("").to_string(),
+                )
+            })
+            .collect()
+    };
+    let n = dets.detections.len();
+    assert!(status_at(0.0).iter().all(|(s, _)| s != "bad_input"));
+    assert_eq!(
+        status_at(0.1),
+        vec![("bad_input".into(), "bad_image".into()); n]
+    );
+    assert_eq!(
+        status_at(0.2),
+        vec![("bad_input".into(), "bad_image".into()); n]
+    );
+    assert_eq!(
+        status_at(0.3),
+        vec![("bad_input".into(), "bad_camera_info".into()); n]
+    );
+    assert_eq!(
+        status_at(0.4),
+        vec![("bad_input".into(), "bad_camera_info".into()); n]
+    );
+    let odd_status: Vec<String> = status_at(0.5).into_iter().map(|(s, _)| s).collect();
+    assert_eq!(odd_status[1..], ["unknown_object", "bad_box", "bad_box"]);
+    assert_eq!(
+        status_at(0.6),
+        vec![("bad_input".into(), "no_image".into()); n]
+    );
+    assert_eq!(
+        status_at(3.0),
+        vec![("bad_input".into(), "no_camera_info".into()); n]
+    );
+    let stale = (0..12)
+        .filter(|i| {
+            status_at(4.5 + 0.01 * *i as f64)
+                .iter()
+                .any(|(_, r)| r == "stale_frame")
+        })
+        .count();
+    assert!(stale >= 1, "the burst must drop stale frames");
+    // Every detection of every frame came out, and the last frame was scored.
+    assert_eq!(failures.len(), 7 + 1 + 12 + 1);
+    let last = status_at(6.0);
+    assert!(last.iter().all(|(s, _)| s != "bad_input"), "{last:?}");
+    assert!(last.iter().any(|(s, _)| s == "ok"), "{last:?}");
+}
