@@ -1,0 +1,288 @@
+//! The node against real ROS 2 peers from PyPI (tests/interop/ros_peer.py, in `.venv-ros`):
+//! a ROS 2 Jazzy rclpy node (Fast DDS) publishes Image and CameraInfo and subscribes to the
+//! overlay (sensor_msgs/CompressedImage); a Cyclone DDS participant publishes
+//! Detection2DArray and subscribes to PoseFailureArray and Detection3DArray. What the peers
+//! receive must equal `metapose replay` of the same frames, field by field.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use common::live::{domain, messages, Proc};
+use metapose::bag::BagReader;
+use metapose::ros::msgs::geometry_msgs::Pose;
+use metapose::ros::msgs::metapose_msgs::PoseFailureArray;
+use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage};
+use metapose::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+use serde_json::{json, Value};
+
+const FRAMES: usize = 6;
+
+fn ros_python() -> PathBuf {
+    let p = common::repo().join(".venv-ros/bin/python");
+    assert!(
+        p.exists(),
+        "{} missing: run launch-free-scripts/setup.sh (it installs the ROS 2 peers)",
+        p.display()
+    );
+    p
+}
+
+/// The first frames of the demo bag as raw rgb8 files and a manifest for the peer.
+fn write_frames(dir: &Path) -> Vec<u64> {
+    let demo = common::repo().join("bags/demo.mcap");
+    let mut images: BTreeMap<u64, CompressedImage> = BTreeMap::new();
+    let mut infos: BTreeMap<u64, CameraInfo> = BTreeMap::new();
+    let mut dets: BTreeMap<u64, Detection2DArray> = BTreeMap::new();
+    for m in BagReader::open(&demo).unwrap() {
+        let m = m.unwrap();
+        match &*m.topic {
+            "/camera/image_raw/compressed" => {
+                let i: CompressedImage = m.decode().unwrap();
+                images.insert(i.header.stamp.to_nanos(), i);
+            }
+            "/camera/camera_info" => {
+                let i: CameraInfo = m.decode().unwrap();
+                infos.insert(i.header.stamp.to_nanos(), i);
+            }
+            "/detections" => {
+                let d: Detection2DArray = m.decode().unwrap();
+                dets.insert(d.header.stamp.to_nanos(), d);
+            }
+            _ => {}
+        }
+        if dets.len() >= FRAMES && images.len() >= FRAMES && infos.len() >= FRAMES {
+            break;
+        }
+    }
+    let mut frames = Vec::new();
+    let mut stamps = Vec::new();
+    for (n, (stamp, jpeg)) in images.iter().take(FRAMES).enumerate() {
+        let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
+        let file = format!("frame{n}.rgb");
+        std::fs::write(dir.join(&file), rgb.as_raw()).unwrap();
+        let info = &infos[stamp];
+        let d = &dets[stamp];
+        frames.push(json!({
+            "stamp": [jpeg.header.stamp.sec, jpeg.header.stamp.nanosec],
+            "frame_id": jpeg.header.frame_id,
+            "width": rgb.width(),
+            "height": rgb.height(),
+            "image": file,
+            "camera_info": {
+                "width": info.width, "height": info.height,
+                "distortion_model": info.distortion_model,
+                "d": info.d, "k": info.k, "r": info.r, "p": info.p,
+            },
+            "detections": d.detections.iter().map(|x| {
+                let [cx, cy, w, h] = [
+                    x.bbox.center.position.x, x.bbox.center.position.y, x.bbox.size_x, x.bbox.size_y,
+                ];
+                json!({"id": x.id, "class_id": x.results[0].hypothesis.class_id,
+                       "score": x.results[0].hypothesis.score, "cx": cx, "cy": cy, "w": w, "h": h})
+            }).collect::<Vec<_>>(),
+        }));
+        stamps.push(*stamp);
+    }
+    std::fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string(&json!({ "frames": frames })).unwrap(),
+    )
+    .unwrap();
+    stamps
+}
+
+fn f(v: &Value) -> f64 {
+    match v {
+        Value::String(s) if s == "NaN" => f64::NAN,
+        v => v.as_f64().unwrap(),
+    }
+}
+
+fn same(a: f64, b: f64) -> bool {
+    a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan())
+}
+
+fn pose_vec(p: &Pose) -> [f64; 7] {
+    [
+        p.position.x,
+        p.position.y,
+        p.position.z,
+        p.orientation.x,
+        p.orientation.y,
+        p.orientation.z,
+        p.orientation.w,
+    ]
+}
+
+fn stamp_of(v: &Value) -> u64 {
+    v["stamp"][0].as_u64().unwrap() * 1_000_000_000 + v["stamp"][1].as_u64().unwrap()
+}
+
+#[test]
+fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
+    let python = ros_python();
+    let dir = std::env::temp_dir().join(format!("metapose-interop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let stamps = write_frames(&dir);
+    let d = domain();
+    let mut node = Proc::start(
+        "node",
+        &dir,
+        d,
+        &[
+            "node",
+            "--ros-args",
+            "-p",
+            "loopback_only:=true",
+            "-p",
+            "overlay:=true",
+            "-r",
+            "image:=/camera/image_raw",
+            "-r",
+            "camera_info:=/camera/camera_info",
+        ],
+    );
+    node.wait_for_log("metapose node running", Duration::from_secs(60));
+    let interop = common::repo().join("tests/interop");
+    let out_json = dir.join("received.json");
+    let peer = Command::new(&python)
+        .arg(interop.join("ros_peer.py"))
+        .args(["--frames", dir.to_str().unwrap()])
+        .args(["--out", out_json.to_str().unwrap()])
+        .args(["--domain", &d.to_string(), "--timeout", "90"])
+        .env("ROS_DOMAIN_ID", d.to_string())
+        .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "SYSTEM_DEFAULT")
+        .env(
+            "FASTRTPS_DEFAULT_PROFILES_FILE",
+            interop.join("fastdds_loopback.xml"),
+        )
+        .env(
+            "CYCLONEDDS_URI",
+            format!(
+                "file://{}",
+                interop.join("cyclonedds_loopback.xml").display()
+            ),
+        )
+        .output()
+        .unwrap();
+    node.interrupt();
+    let (status, node_out, node_err) = node.wait(Duration::from_secs(60));
+    assert!(
+        peer.status.success(),
+        "ROS peer failed:\n{}\n{}\nnode:\n{node_err}",
+        String::from_utf8_lossy(&peer.stdout),
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    assert!(status.success(), "node failed:\n{node_err}");
+    let summary = common::live::last_json(&node_out);
+    assert_eq!(summary["problems"], json!({}), "{summary}");
+    let got: Value = serde_json::from_str(&std::fs::read_to_string(&out_json).unwrap()).unwrap();
+
+    let replayed = dir.join("replayed.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_metapose"))
+        .args([
+            "replay",
+            "bags/demo.mcap",
+            "--out",
+            replayed.to_str().unwrap(),
+            "--no-overlays",
+        ])
+        .current_dir(common::repo())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let expected: BTreeMap<u64, PoseFailureArray> =
+        messages::<PoseFailureArray>(&replayed, "/metapose/pose_failures")
+            .into_iter()
+            .map(|m| (m.header.stamp.to_nanos(), m))
+            .collect();
+    let expected_3d: BTreeMap<u64, Detection3DArray> =
+        messages::<Detection3DArray>(&replayed, "/metapose/detections_3d")
+            .into_iter()
+            .map(|m| (m.header.stamp.to_nanos(), m))
+            .collect();
+
+    // Cyclone: PoseFailureArray, every field.
+    let failures = got["pose_failures"].as_array().unwrap();
+    let received: Vec<u64> = failures.iter().map(stamp_of).collect();
+    assert_eq!(received, stamps, "one PoseFailureArray per frame, in order");
+    let mut objects = 0;
+    for m in failures {
+        let e = &expected[&stamp_of(m)];
+        assert_eq!(m["frame_id"], e.header.frame_id.as_str());
+        assert!(f(&m["latency_ms"]) > 0.0);
+        let objs = m["objects"].as_array().unwrap();
+        assert_eq!(objs.len(), e.objects.len());
+        for (o, x) in objs.iter().zip(&e.objects) {
+            objects += 1;
+            assert_eq!(o["id"], x.id.as_str());
+            assert_eq!(o["class_id"], x.class_id.as_str());
+            assert_eq!(o["object_id"], x.object_id);
+            assert_eq!(o["verdict"], x.verdict);
+            assert_eq!(o["status"], x.status.as_str());
+            assert_eq!(o["reason"], x.reason.as_str());
+            assert_eq!(o["pose_valid"], x.pose_valid);
+            assert_eq!(o["keypoints_used"], x.keypoints_used);
+            assert_eq!(o["inliers"], x.inliers);
+            assert!(
+                same(f(&o["failure_probability"]), x.failure_probability),
+                "{o} vs {x:?}"
+            );
+            assert!(same(f(&o["threshold"]), x.threshold));
+            assert!(same(f(&o["tau_deg"]), x.tau_deg));
+            let pose: Vec<f64> = o["pose"].as_array().unwrap().iter().map(f).collect();
+            assert!(
+                pose.iter().zip(pose_vec(&x.pose)).all(|(a, b)| same(*a, b)),
+                "{o}"
+            );
+            let bbox: Vec<f64> = o["bbox"].as_array().unwrap().iter().map(f).collect();
+            let eb = [
+                x.bbox.center.position.x,
+                x.bbox.center.position.y,
+                x.bbox.size_x,
+                x.bbox.size_y,
+            ];
+            assert!(bbox.iter().zip(eb).all(|(a, b)| same(*a, b)));
+        }
+    }
+    assert!(objects >= FRAMES, "{objects} objects");
+
+    // Cyclone: Detection3DArray.
+    let dets3 = got["detections_3d"].as_array().unwrap();
+    assert_eq!(dets3.iter().map(stamp_of).collect::<Vec<_>>(), stamps);
+    for m in dets3 {
+        let e = &expected_3d[&stamp_of(m)];
+        let ds = m["detections"].as_array().unwrap();
+        assert_eq!(ds.len(), e.detections.len());
+        for (a, b) in ds.iter().zip(&e.detections) {
+            assert_eq!(a["id"], b.id.as_str());
+            assert_eq!(a["class_id"], b.results[0].hypothesis.class_id.as_str());
+            assert!(same(f(&a["score"]), b.results[0].hypothesis.score));
+            let pose: Vec<f64> = a["pose"].as_array().unwrap().iter().map(f).collect();
+            assert!(pose
+                .iter()
+                .zip(pose_vec(&b.results[0].pose.pose))
+                .all(|(x, y)| same(*x, y)));
+        }
+    }
+
+    // rclpy: the overlay, a JPEG of the image's size with the image's header.
+    let overlays = got["overlays"].as_array().unwrap();
+    assert_eq!(overlays.iter().map(stamp_of).collect::<Vec<_>>(), stamps);
+    for o in overlays {
+        assert_eq!(o["format"], "jpeg");
+        assert_eq!(o["jpeg_magic"], "ffd8ff");
+    }
+    let first = image::open(dir.join("overlay.jpg")).unwrap();
+    assert_eq!((first.width(), first.height()), (640, 480));
+}
