@@ -47,6 +47,10 @@ pub fn node_output_topics(node: &str) -> Vec<(String, String)> {
             format!("{n}/reestimate"),
             ReestimationRequest::TYPE_NAME.into(),
         ),
+        (
+            format!("{n}/overlay/compressed"),
+            CompressedImage::TYPE_NAME.into(),
+        ),
         ("/diagnostics".into(), DiagnosticArray::TYPE_NAME.into()),
     ]
 }

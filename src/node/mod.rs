@@ -127,6 +127,10 @@ pub struct NodeSummary {
     pub latency_p50_ms: Option<f64>,
     /// Same, 99th percentile, ms.
     pub latency_p99_ms: Option<f64>,
+    /// Keypoint network time per scored frame (all its crops, one batch), median, ms.
+    pub network_p50_ms: Option<f64>,
+    /// Same, 99th percentile, ms.
+    pub network_p99_ms: Option<f64>,
 }
 
 /// Per-detection statuses that mean bad input (counted as problems, not only as statuses).
@@ -144,7 +148,8 @@ enum Done {
         outputs: FrameOutputs,
         statuses: Vec<&'static str>,
         received: Option<Instant>,
-        scored: bool,
+        /// Time in the keypoint network (crop + inference + decode), ms; `None` when unscored.
+        network_ms: Option<f64>,
     },
     Overlay(CompressedImage),
 }
@@ -256,7 +261,7 @@ fn spawn_worker(
                     .run(&mut pipeline)
                 });
                 let Ok(mut ran) = ran else { continue };
-                let scored = ran.scene.is_some();
+                let network_ms = ran.scene.is_some().then(|| ran.network_us() * 1e-3);
                 let latency_ms = job
                     .received
                     .map(|t| t.elapsed().as_secs_f64() * 1e3)
@@ -279,7 +284,7 @@ fn spawn_worker(
                     outputs,
                     statuses,
                     received: job.received,
-                    scored,
+                    network_ms,
                 });
                 if sent.is_err() {
                     break;
@@ -536,6 +541,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
     };
     let mut cooldown = Cooldown::new(p.reestimate_cooldown_s);
     let mut latencies: Vec<f64> = Vec::new();
+    let mut network: Vec<f64> = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_secs_f64(p.diagnostics_period_s));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let fqn = setup.fqn();
@@ -564,7 +570,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
             outputs,
             statuses,
             received,
-            scored,
+            network_ms,
         } => {
             let results = [
                 out.detections_3d
@@ -598,15 +604,20 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
                 );
             }
             let latency = received.map(|t| t.elapsed().as_secs_f64() * 1e3);
-            if scored {
+            if let Some(net) = network_ms {
                 stats.frames_scored += 1;
                 if let Some(l) = latency {
                     if latencies.len() < 1 << 20 {
                         latencies.push(l);
+                        network.push(net);
                     }
                 }
             }
-            stats.published(latency.filter(|_| scored), statuses.into_iter());
+            stats.published(
+                latency.filter(|_| network_ms.is_some()),
+                network_ms,
+                statuses.into_iter(),
+            );
         }
     };
     loop {
@@ -636,6 +647,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
     tokio::time::sleep(Duration::from_millis(300)).await;
     let s = &intake.stats;
     let lat = percentiles(&mut latencies);
+    let net = percentiles(&mut network);
     Ok(NodeSummary {
         received: s
             .received
@@ -648,5 +660,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
         problems: s.problems.clone(),
         latency_p50_ms: lat.map(|l| l.0),
         latency_p99_ms: lat.map(|l| l.1),
+        network_p50_ms: net.map(|l| l.0),
+        network_p99_ms: net.map(|l| l.1),
     })
 }

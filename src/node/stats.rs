@@ -32,6 +32,7 @@ pub struct Stats {
     received_at_period_start: BTreeMap<&'static str, u64>,
     published_at_period_start: u64,
     latencies_ms: Vec<f64>,
+    network_ms: Vec<f64>,
     logged: BTreeMap<String, Instant>,
 }
 
@@ -68,6 +69,7 @@ impl Stats {
             received_at_period_start: BTreeMap::new(),
             published_at_period_start: 0,
             latencies_ms: Vec::new(),
+            network_ms: Vec::new(),
             logged: BTreeMap::new(),
         }
     }
@@ -93,10 +95,12 @@ impl Stats {
         }
     }
 
-    /// Counts a published frame with its latency (image received → results published), ms.
+    /// Counts a published frame with its latency (image received → results published) and
+    /// its keypoint-network time, ms.
     pub fn published<'a>(
         &mut self,
         latency_ms: Option<f64>,
+        network_ms: Option<f64>,
         statuses: impl Iterator<Item = &'a str>,
     ) {
         self.frames_published += 1;
@@ -105,6 +109,9 @@ impl Stats {
         }
         if let Some(l) = latency_ms {
             self.latencies_ms.push(l);
+        }
+        if let Some(n) = network_ms {
+            self.network_ms.push(n);
         }
     }
 
@@ -145,6 +152,10 @@ impl Stats {
             kv("latency_p50_ms", format!("{p50:.2}"));
             kv("latency_p99_ms", format!("{p99:.2}"));
         }
+        if let Some((p50, p99)) = percentiles(&mut self.network_ms) {
+            kv("network_p50_ms", format!("{p50:.2}"));
+            kv("network_p99_ms", format!("{p99:.2}"));
+        }
         for (s, n) in &self.statuses {
             kv(&format!("status.{s}"), n.to_string());
         }
@@ -178,6 +189,7 @@ impl Stats {
         self.received_at_period_start = self.received.clone();
         self.published_at_period_start = self.frames_published;
         self.latencies_ms.clear();
+        self.network_ms.clear();
         DiagnosticArray {
             header: Header {
                 stamp: now,
@@ -212,7 +224,7 @@ mod tests {
         s.received("image");
         s.problem("bad_image_size", "test");
         s.problem("bad_image_size", "test");
-        s.published(Some(4.0), ["ok", "no_detector"].into_iter());
+        s.published(Some(4.0), Some(3.0), ["ok", "no_detector"].into_iter());
         let d = s.report("/metapose", Time::default());
         let st = &d.status[0];
         assert_eq!(st.level, DiagnosticStatus::WARN);
