@@ -5,7 +5,9 @@
 //! Reports image-published → `~/detections_3d`-received latency p50/p99 (DDS both ways
 //! included) beside the node's own keypoint-network time per frame, drops by reason, the node's
 //! RSS sampled over the run (flat = no growth), and the highest sustained rate (inputs at
-//! 30/45/60 Hz; scored frames per second and drops at each).
+//! 10/30/45/60 Hz; scored frames per second at each). At 10 Hz the node has spare capacity, so
+//! latency there is the pipeline's own; at 30 Hz and above it is saturated on this 2-core CPU
+//! and a frame also waits for the one in flight.
 //!
 //! `cargo bench --bench node` (60 s at 30 Hz); `METAPOSE_BENCH_SECS=600 cargo bench --bench node`
 //! for the 10-minute run. Needs the release binary (`cargo build --release`) and onnxruntime.
@@ -21,6 +23,7 @@ use metapose::bag::BagReader;
 use metapose::node::stats::percentiles;
 use metapose::ros::dds::{self, DdsOptions};
 use metapose::ros::msgs::builtin_interfaces::Time;
+use metapose::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use metapose::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 
@@ -137,6 +140,8 @@ struct Phase {
     sent: u64,
     received: u64,
     latencies_ms: Vec<f64>,
+    /// The node's per-second network p50 (diagnostics) during the phase, ms.
+    network_p50_ms: Vec<f64>,
     wall_s: f64,
 }
 
@@ -186,15 +191,19 @@ fn main() {
             dds::reliable_qos(100),
         )
         .unwrap();
+        let diag =
+            dds::subscription::<DiagnosticArray>(&mut n, "/diagnostics", dds::reliable_qos(10))
+                .unwrap();
         tokio::spawn(n.spinner().unwrap().spin());
         // Discovery.
         tokio::time::sleep(Duration::from_secs(4)).await;
         let sent_at: Arc<Mutex<HashMap<u64, Instant>>> = Arc::default();
         let mut phases = Vec::new();
         let mut stream = std::pin::pin!(sub.async_stream());
+        let mut diag_stream = std::pin::pin!(diag.async_stream());
         let mut stamp_ns: u64 = 1_900_000_000_000_000_000;
         let mut k = 0usize;
-        for (rate, dur) in [(30.0, secs), (45.0, 15.0), (60.0, 15.0)] {
+        for (rate, dur) in [(10.0, 20.0), (30.0, secs), (45.0, 15.0), (60.0, 15.0)] {
             let mut phase = Phase {
                 rate_hz: rate,
                 ..Default::default()
@@ -236,6 +245,18 @@ fn main() {
                             }
                         }
                     }
+                    got = diag_stream.next() => {
+                        if let Some(Ok((d, _))) = got {
+                            let v = d.status.first().and_then(|s| {
+                                s.values.iter().find(|kv| kv.key == "network_p50_ms")
+                            });
+                            if let Some(x) = v.and_then(|kv| kv.value.parse::<f64>().ok()) {
+                                if Instant::now() < end {
+                                    phase.network_p50_ms.push(x);
+                                }
+                            }
+                        }
+                    }
                     _ = tokio::time::sleep_until(drain_until.into()) => break,
                 }
             }
@@ -254,20 +275,23 @@ fn main() {
     let node_summary: serde_json::Value =
         serde_json::from_str(summary.trim()).unwrap_or(serde_json::Value::Null);
     println!(
-        "{:>8} {:>8} {:>10} {:>12} {:>12} {:>12}",
-        "input Hz", "sent", "answered", "scored fps", "lat p50 ms", "lat p99 ms"
+        "{:>8} {:>8} {:>10} {:>12} {:>12} {:>12} {:>14}",
+        "input Hz", "sent", "answered", "scored fps", "lat p50 ms", "lat p99 ms", "network p50 ms"
     );
     for p in &phases {
         let mut l = p.latencies_ms.clone();
         let (p50, p99) = percentiles(&mut l).unwrap_or((f64::NAN, f64::NAN));
+        let mut n = p.network_p50_ms.clone();
+        let net = percentiles(&mut n).map_or(f64::NAN, |x| x.0);
         println!(
-            "{:>8.0} {:>8} {:>10} {:>12.1} {:>12.2} {:>12.2}",
+            "{:>8.0} {:>8} {:>10} {:>12.1} {:>12.2} {:>12.2} {:>14.2}",
             p.rate_hz,
             p.sent,
             p.received,
             p.latencies_ms.len() as f64 / p.wall_s,
             p50,
-            p99
+            p99,
+            net
         );
     }
     println!(

@@ -1,45 +1,45 @@
 //! The live ROS 2 node: image, camera_info and detections in; `~/pose_failures`,
 //! `~/detections_3d`, `~/accepted`, `~/reestimate`, `/diagnostics` and an optional overlay out.
 //!
-//! Two threads, data flowing one way. The input side (a tokio task on ros2-client) receives and
-//! decodes messages, matches them by stamp ([`crate::sync`]), hands frames to the worker through
-//! a [`mailbox::Mailbox`] where the newest frame wins, and publishes what the worker returns.
-//! The worker owns the [`Pipeline`] and runs exactly what `metapose replay` runs
-//! ([`crate::ros::frame`], [`crate::ros::convert`]); the node adds no pipeline code. Every
+//! Two threads, data flowing one way. The input side (`intake`, on a tokio task with
+//! ros2-client) receives and decodes messages, matches them by stamp ([`crate::sync`]) and hands
+//! frames to the worker through a [`mailbox::Mailbox`] where the newest frame wins. The worker
+//! (`worker`) owns the [`Pipeline`] and runs exactly what `metapose replay` runs
+//! ([`crate::ros::frame`], [`crate::ros::convert`]); the node adds no pipeline code. The output
+//! side (`publish`) publishes what the worker returns, back on the tokio task. Every
 //! detection that comes in leaves as one `PoseFailure`, scored or with the reason it was not
 //! (including frames dropped as stale). SIGINT/SIGTERM stop intake, flush what is pending and in
 //! flight, publish it, and exit.
 
+mod intake;
 pub mod mailbox;
 pub mod params;
+mod publish;
 pub mod stats;
+mod worker;
 
 use std::collections::BTreeMap;
-use std::pin::Pin;
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, SystemTime};
 
 use anyhow::Context as _;
-use futures::stream::{select_all, Stream, StreamExt};
-use ros2_client::Publisher;
+use futures::stream::{select_all, StreamExt};
 
 use crate::keypoints::KeypointNetwork;
 use crate::pipeline::{Pipeline, PipelineConfig};
-use crate::ros::convert::{
-    camera_from_info, compressed_to_rgb, frame_outputs, image_to_rgb, FrameOutputs, OutputSettings,
-};
+use crate::ros::convert::OutputSettings;
 use crate::ros::cooldown::Cooldown;
 use crate::ros::dds::{self, resolve_name, DdsOptions};
-use crate::ros::frame::{axis_lengths_mm, FrameWork, InputSync, OverlayJob};
 use crate::ros::msgs::builtin_interfaces::Time;
-use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
-use crate::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
-use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+use crate::ros::msgs::vision_msgs::Detection2DArray;
 use crate::sync::{FrameSync, SyncConfig};
-use mailbox::{Mailbox, Next};
+use intake::{Input, InputStream, Intake};
+use mailbox::Mailbox;
 use params::{ImageTransport, NodeParams, RosArgs};
+use publish::{Outputs, Publishing};
 use stats::{percentiles, Stats};
+use worker::{spawn_worker, Done};
 
 /// The node's identity and settings after `--ros-args`.
 #[derive(Debug, Clone)]
@@ -133,46 +133,6 @@ pub struct NodeSummary {
     pub network_p99_ms: Option<f64>,
 }
 
-/// Per-detection statuses that mean bad input (counted as problems, not only as statuses).
-const INPUT_STATUSES: [&str; 2] = ["unknown_object", "bad_box"];
-
-/// Work the input side hands to the worker: what to run and when its image arrived.
-struct Job {
-    work: FrameWork,
-    received: Option<Instant>,
-}
-
-/// What the worker hands back.
-enum Done {
-    Outputs {
-        outputs: FrameOutputs,
-        statuses: Vec<&'static str>,
-        received: Option<Instant>,
-        /// Time in the keypoint network (crop + inference + decode), ms; `None` when unscored.
-        network_ms: Option<f64>,
-    },
-    Overlay(CompressedImage),
-}
-
-enum Input {
-    Image(Box<Image>),
-    Compressed(Box<CompressedImage>),
-    Info(Box<CameraInfo>),
-    Detections(Box<Detection2DArray>),
-    Bad(&'static str, String),
-}
-
-type InputStream<'a> = Pin<Box<dyn Stream<Item = Input> + 'a>>;
-
-struct Outputs {
-    failures: Publisher<PoseFailureArray>,
-    detections_3d: Publisher<Detection3DArray>,
-    accepted: Publisher<Detection3DArray>,
-    reestimate: Publisher<ReestimationRequest>,
-    diagnostics: Publisher<DiagnosticArray>,
-    overlay: Option<Publisher<CompressedImage>>,
-}
-
 fn now_time() -> Time {
     let ns = SystemTime::now()
         .duration_since(SystemTime::UNIX_EPOCH)
@@ -228,75 +188,6 @@ pub fn run(setup: NodeSetup) -> anyhow::Result<NodeSummary> {
     runtime.block_on(serve(setup, pipeline))
 }
 
-fn spawn_worker(
-    mut pipeline: Pipeline,
-    mailbox: Arc<Mailbox<Job, Job>>,
-    done: tokio::sync::mpsc::Sender<Done>,
-    settings: OutputSettings,
-    overlay: bool,
-) -> std::thread::JoinHandle<()> {
-    std::thread::Builder::new()
-        .name("metapose-worker".into())
-        .spawn(move || {
-            let card = pipeline.network().card().clone();
-            let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
-            let axis_mm = axis_lengths_mm(&card);
-            while let Some(next) = mailbox.take() {
-                let job = match next {
-                    Next::Frame(j) | Next::Unscorable(j) => j,
-                };
-                let header = job.work.header().clone();
-                let detections = match &job.work {
-                    FrameWork::Scorable { detections, .. } => detections.clone(),
-                    FrameWork::Unscorable { .. } => Vec::new(),
-                };
-                let ran = job.work.run(&mut pipeline).or_else(|e| {
-                    // The network failed on the whole frame: its detections leave unscored.
-                    tracing::error!(error = %e, "keypoint network failed on a frame");
-                    FrameWork::Unscorable {
-                        header: header.clone(),
-                        detections,
-                        status: crate::pipeline::Status::BadInput(format!("network_failed: {e}")),
-                    }
-                    .run(&mut pipeline)
-                });
-                let Ok(mut ran) = ran else { continue };
-                let network_ms = ran.scene.is_some().then(|| ran.network_us() * 1e-3);
-                let latency_ms = job
-                    .received
-                    .map(|t| t.elapsed().as_secs_f64() * 1e3)
-                    .unwrap_or(0.0);
-                let outputs = frame_outputs(
-                    &header,
-                    &ran.detections,
-                    &ran.results,
-                    &names,
-                    &settings,
-                    latency_ms,
-                );
-                let job_overlay = if overlay {
-                    OverlayJob::new(&mut ran, &outputs, &axis_mm)
-                } else {
-                    None
-                };
-                let statuses = ran.results.iter().map(|r| r.status.name()).collect();
-                let sent = done.blocking_send(Done::Outputs {
-                    outputs,
-                    statuses,
-                    received: job.received,
-                    network_ms,
-                });
-                if sent.is_err() {
-                    break;
-                }
-                if let Some(img) = job_overlay.and_then(OverlayJob::encode) {
-                    let _ = done.blocking_send(Done::Overlay(img));
-                }
-            }
-        })
-        .expect("spawning a thread")
-}
-
 /// Shutdown on SIGINT or SIGTERM.
 async fn shutdown_signal() {
     #[cfg(unix)]
@@ -310,132 +201,6 @@ async fn shutdown_signal() {
     }
     #[cfg(not(unix))]
     let _ = tokio::signal::ctrl_c().await;
-}
-
-/// The input side: state it owns while the node runs.
-struct Intake {
-    sync: InputSync,
-    mailbox: Arc<Mailbox<Job, Job>>,
-    received_at: BTreeMap<u64, Instant>,
-    stats: Stats,
-}
-
-impl Intake {
-    fn submit(&mut self, events: Vec<crate::ros::frame::InputEvent>) {
-        for ev in events {
-            let work = match FrameWork::from_event(ev) {
-                Ok(w) => w,
-                Err(reason) => {
-                    self.stats
-                        .problem(reason, "an image found no detections within the slop");
-                    continue;
-                }
-            };
-            let stamp = work.header().stamp.to_nanos();
-            let job = Job {
-                received: self.received_at.get(&stamp).copied(),
-                work,
-            };
-            match job.work {
-                FrameWork::Scorable { .. } => {
-                    if let Some(stale) = self.mailbox.put_frame(job) {
-                        self.stats.problem(
-                            "stale_frame",
-                            "a newer frame arrived before the network was free; the older one is reported unscored",
-                        );
-                        let FrameWork::Scorable {
-                            header, detections, ..
-                        } = stale.work
-                        else {
-                            unreachable!("only scorable work goes in the frame slot")
-                        };
-                        self.unscorable(Job {
-                            work: FrameWork::Unscorable {
-                                header,
-                                detections,
-                                status: crate::pipeline::Status::BadInput(
-                                    "stale_frame: dropped for a newer frame while the network was busy"
-                                        .into(),
-                                ),
-                            },
-                            received: stale.received,
-                        });
-                    }
-                }
-                FrameWork::Unscorable { ref status, .. } => {
-                    let reason = match status {
-                        crate::pipeline::Status::BadInput(s) => {
-                            s.split(':').next().unwrap_or("bad_input").to_string()
-                        }
-                        other => other.name().to_string(),
-                    };
-                    // Bad images and camera infos were counted when they arrived.
-                    if reason != "bad_image" && reason != "bad_camera_info" {
-                        self.stats
-                            .problem(&reason, &format!("detections not scored: {status:?}"));
-                    }
-                    self.unscorable(job);
-                }
-            }
-        }
-        while self.received_at.len() > 256 {
-            self.received_at.pop_first();
-        }
-    }
-
-    fn unscorable(&mut self, job: Job) {
-        if self.mailbox.put_unscorable(job).is_err() {
-            self.stats.problem(
-                "worker_backlog",
-                "unscorable work queue full; these detections are not reported",
-            );
-        }
-    }
-
-    fn on_input(&mut self, input: Input) {
-        let events = match input {
-            Input::Bad(topic, why) => {
-                self.stats.problem(
-                    &format!("bad_message:{topic}"),
-                    &format!("a message on {topic} does not deserialise: {why}"),
-                );
-                return;
-            }
-            Input::Image(img) => {
-                self.stats.received("image");
-                let stamp = img.header.stamp.to_nanos();
-                self.received_at.insert(stamp, Instant::now());
-                let rgb = image_to_rgb(&img).map_err(|e| {
-                    self.stats.problem(e.name(), &e.to_string());
-                    e.to_string()
-                });
-                self.sync.push_image(stamp, (img.header, rgb))
-            }
-            Input::Compressed(img) => {
-                self.stats.received("image");
-                let stamp = img.header.stamp.to_nanos();
-                self.received_at.insert(stamp, Instant::now());
-                let rgb = compressed_to_rgb(&img).map_err(|e| {
-                    self.stats.problem(e.name(), &e.to_string());
-                    e.to_string()
-                });
-                self.sync.push_image(stamp, (img.header, rgb))
-            }
-            Input::Info(info) => {
-                self.stats.received("camera_info");
-                if let Err(e) = camera_from_info(&info) {
-                    self.stats.problem(e.name(), &e.to_string());
-                }
-                self.sync.push_info(info.header.stamp.to_nanos(), *info)
-            }
-            Input::Detections(d) => {
-                self.stats.received("detections");
-                let stamp = d.header.stamp.to_nanos();
-                self.sync.push_detections(stamp, (d.header.clone(), *d))
-            }
-        };
-        self.submit(events);
-    }
 }
 
 async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSummary> {
@@ -539,9 +304,6 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
         received_at: BTreeMap::new(),
         stats: Stats::new(),
     };
-    let mut cooldown = Cooldown::new(p.reestimate_cooldown_s);
-    let mut latencies: Vec<f64> = Vec::new();
-    let mut network: Vec<f64> = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_secs_f64(p.diagnostics_period_s));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let fqn = setup.fqn();
@@ -558,76 +320,20 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
     );
     let shutdown = shutdown_signal();
     tokio::pin!(shutdown);
-    let mut publish = |done: Done, stats: &mut Stats| match done {
-        Done::Overlay(img) => {
-            if let Some(p) = &out.overlay {
-                if let Err(e) = p.publish(img) {
-                    stats.problem("publish_failed", &format!("overlay: {e:?}"));
-                }
-            }
-        }
-        Done::Outputs {
-            outputs,
-            statuses,
-            received,
-            network_ms,
-        } => {
-            let results = [
-                out.detections_3d
-                    .publish(outputs.detections_3d)
-                    .err()
-                    .map(|e| format!("{e:?}")),
-                out.accepted
-                    .publish(outputs.accepted)
-                    .err()
-                    .map(|e| format!("{e:?}")),
-                out.failures
-                    .publish(outputs.failures)
-                    .err()
-                    .map(|e| format!("{e:?}")),
-            ];
-            for e in results.into_iter().flatten() {
-                stats.problem("publish_failed", &e);
-            }
-            let (requests, held) = cooldown.filter(outputs.reestimate);
-            stats.reestimate_suppressed += held;
-            for r in requests {
-                stats.reestimate_sent += 1;
-                if let Err(e) = out.reestimate.publish(r) {
-                    stats.problem("publish_failed", &format!("reestimate: {e:?}"));
-                }
-            }
-            for s in statuses.iter().filter(|s| INPUT_STATUSES.contains(s)) {
-                stats.problem(
-                    s,
-                    "a detection could not be scored (unknown class or bad box)",
-                );
-            }
-            let latency = received.map(|t| t.elapsed().as_secs_f64() * 1e3);
-            if let Some(net) = network_ms {
-                stats.frames_scored += 1;
-                if let Some(l) = latency {
-                    if latencies.len() < 1 << 20 {
-                        latencies.push(l);
-                        network.push(net);
-                    }
-                }
-            }
-            stats.published(
-                latency.filter(|_| network_ms.is_some()),
-                network_ms,
-                statuses.into_iter(),
-            );
-        }
+    let mut publishing = Publishing {
+        out,
+        cooldown: Cooldown::new(p.reestimate_cooldown_s),
+        latencies: Vec::new(),
+        network: Vec::new(),
     };
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
             Some(input) = inputs.next() => intake.on_input(input),
-            Some(done) = done_rx.recv() => publish(done, &mut intake.stats),
+            Some(done) = done_rx.recv() => publishing.publish(done, &mut intake.stats),
             _ = tick.tick() => {
                 let d = intake.stats.report(&fqn, now_time());
-                if let Err(e) = out.diagnostics.publish(d) {
+                if let Err(e) = publishing.out.diagnostics.publish(d) {
                     tracing::warn!(error = ?e, "diagnostics not published");
                 }
             }
@@ -638,16 +344,16 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
     intake.submit(pending);
     mailbox.close();
     while let Some(done) = done_rx.recv().await {
-        publish(done, &mut intake.stats);
+        publishing.publish(done, &mut intake.stats);
     }
     let _ = worker.join();
     let d = intake.stats.report(&fqn, now_time());
-    let _ = out.diagnostics.publish(d);
+    let _ = publishing.out.diagnostics.publish(d);
     // Give reliable writers a moment to deliver the last samples before the participant goes.
     tokio::time::sleep(Duration::from_millis(300)).await;
     let s = &intake.stats;
-    let lat = percentiles(&mut latencies);
-    let net = percentiles(&mut network);
+    let lat = percentiles(&mut publishing.latencies);
+    let net = percentiles(&mut publishing.network);
     Ok(NodeSummary {
         received: s
             .received

@@ -1,0 +1,161 @@
+//! The node's input side: received messages are decoded, matched by stamp and handed to the
+//! worker (newest frame wins); everything that cannot be scored is queued as unscorable work
+//! with its reason, and every problem is counted.
+
+use std::collections::BTreeMap;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::time::Instant;
+
+use futures::stream::Stream;
+
+use super::mailbox::Mailbox;
+use super::stats::Stats;
+use crate::ros::convert::{camera_from_info, compressed_to_rgb, image_to_rgb};
+use crate::ros::frame::{FrameWork, InputEvent, InputSync};
+use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::vision_msgs::Detection2DArray;
+
+/// Work the input side hands to the worker: what to run and when its image arrived.
+pub(super) struct Job {
+    pub(super) work: FrameWork,
+    pub(super) received: Option<Instant>,
+}
+
+/// One received message (boxed: images are large), or why a sample did not deserialise.
+pub(super) enum Input {
+    Image(Box<Image>),
+    Compressed(Box<CompressedImage>),
+    Info(Box<CameraInfo>),
+    Detections(Box<Detection2DArray>),
+    Bad(&'static str, String),
+}
+
+/// The merged stream of every input subscription.
+pub(super) type InputStream<'a> = Pin<Box<dyn Stream<Item = Input> + 'a>>;
+
+/// The input side: state it owns while the node runs.
+pub(super) struct Intake {
+    pub(super) sync: InputSync,
+    pub(super) mailbox: Arc<Mailbox<Job, Job>>,
+    pub(super) received_at: BTreeMap<u64, Instant>,
+    pub(super) stats: Stats,
+}
+
+impl Intake {
+    pub(super) fn submit(&mut self, events: Vec<InputEvent>) {
+        for ev in events {
+            let work = match FrameWork::from_event(ev) {
+                Ok(w) => w,
+                Err(reason) => {
+                    self.stats
+                        .problem(reason, "an image found no detections within the slop");
+                    continue;
+                }
+            };
+            let stamp = work.header().stamp.to_nanos();
+            let job = Job {
+                received: self.received_at.get(&stamp).copied(),
+                work,
+            };
+            match job.work {
+                FrameWork::Scorable { .. } => {
+                    if let Some(stale) = self.mailbox.put_frame(job) {
+                        self.stats.problem(
+                            "stale_frame",
+                            "a newer frame arrived before the network was free; the older one is reported unscored",
+                        );
+                        let FrameWork::Scorable {
+                            header, detections, ..
+                        } = stale.work
+                        else {
+                            unreachable!("only scorable work goes in the frame slot")
+                        };
+                        self.unscorable(Job {
+                            work: FrameWork::Unscorable {
+                                header,
+                                detections,
+                                status: crate::pipeline::Status::BadInput(
+                                    "stale_frame: dropped for a newer frame while the network was busy"
+                                        .into(),
+                                ),
+                            },
+                            received: stale.received,
+                        });
+                    }
+                }
+                FrameWork::Unscorable { ref status, .. } => {
+                    let reason = match status {
+                        crate::pipeline::Status::BadInput(s) => {
+                            s.split(':').next().unwrap_or("bad_input").to_string()
+                        }
+                        other => other.name().to_string(),
+                    };
+                    // Bad images and camera infos were counted when they arrived.
+                    if reason != "bad_image" && reason != "bad_camera_info" {
+                        self.stats
+                            .problem(&reason, &format!("detections not scored: {status:?}"));
+                    }
+                    self.unscorable(job);
+                }
+            }
+        }
+        while self.received_at.len() > 256 {
+            self.received_at.pop_first();
+        }
+    }
+
+    pub(super) fn unscorable(&mut self, job: Job) {
+        if self.mailbox.put_unscorable(job).is_err() {
+            self.stats.problem(
+                "worker_backlog",
+                "unscorable work queue full; these detections are not reported",
+            );
+        }
+    }
+
+    pub(super) fn on_input(&mut self, input: Input) {
+        let events = match input {
+            Input::Bad(topic, why) => {
+                self.stats.problem(
+                    &format!("bad_message:{topic}"),
+                    &format!("a message on {topic} does not deserialise: {why}"),
+                );
+                return;
+            }
+            Input::Image(img) => {
+                self.stats.received("image");
+                let stamp = img.header.stamp.to_nanos();
+                self.received_at.insert(stamp, Instant::now());
+                let rgb = image_to_rgb(&img).map_err(|e| {
+                    self.stats.problem(e.name(), &e.to_string());
+                    e.to_string()
+                });
+                self.sync.push_image(stamp, (img.header, rgb))
+            }
+            Input::Compressed(img) => {
+                self.stats.received("image");
+                let stamp = img.header.stamp.to_nanos();
+                self.received_at.insert(stamp, Instant::now());
+                let rgb = compressed_to_rgb(&img).map_err(|e| {
+                    self.stats.problem(e.name(), &e.to_string());
+                    e.to_string()
+                });
+                self.sync.push_image(stamp, (img.header, rgb))
+            }
+            Input::Info(info) => {
+                self.stats.received("camera_info");
+                if let Err(e) = camera_from_info(&info) {
+                    self.stats.problem(e.name(), &e.to_string());
+                }
+                self.sync.push_info(info.header.stamp.to_nanos(), *info)
+            }
+            Input::Detections(d) => {
+                self.stats.received("detections");
+                let stamp = d.header.stamp.to_nanos();
+                self.sync.push_detections(stamp, (d.header.clone(), *d))
+            }
+        };
+        self.submit(events);
+    }
+}

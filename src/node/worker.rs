@@ -1,0 +1,93 @@
+//! The node's worker thread: owns the pipeline, takes work from the mailbox, runs it exactly as
+//! `metapose replay` does and hands the output messages (then the overlay) to the output side.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use super::intake::Job;
+use super::mailbox::{Mailbox, Next};
+use crate::pipeline::Pipeline;
+use crate::ros::convert::{frame_outputs, FrameOutputs, OutputSettings};
+use crate::ros::frame::{axis_lengths_mm, FrameWork, OverlayJob};
+use crate::ros::msgs::sensor_msgs::CompressedImage;
+
+/// What the worker hands back.
+pub(super) enum Done {
+    Outputs {
+        outputs: FrameOutputs,
+        statuses: Vec<&'static str>,
+        received: Option<Instant>,
+        /// Time in the keypoint network (crop + inference + decode), ms; `None` when unscored.
+        network_ms: Option<f64>,
+    },
+    Overlay(CompressedImage),
+}
+
+pub(super) fn spawn_worker(
+    mut pipeline: Pipeline,
+    mailbox: Arc<Mailbox<Job, Job>>,
+    done: tokio::sync::mpsc::Sender<Done>,
+    settings: OutputSettings,
+    overlay: bool,
+) -> std::thread::JoinHandle<()> {
+    std::thread::Builder::new()
+        .name("metapose-worker".into())
+        .spawn(move || {
+            let card = pipeline.network().card().clone();
+            let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
+            let axis_mm = axis_lengths_mm(&card);
+            while let Some(next) = mailbox.take() {
+                let job = match next {
+                    Next::Frame(j) | Next::Unscorable(j) => j,
+                };
+                let header = job.work.header().clone();
+                let detections = match &job.work {
+                    FrameWork::Scorable { detections, .. } => detections.clone(),
+                    FrameWork::Unscorable { .. } => Vec::new(),
+                };
+                let ran = job.work.run(&mut pipeline).or_else(|e| {
+                    // The network failed on the whole frame: its detections leave unscored.
+                    tracing::error!(error = %e, "keypoint network failed on a frame");
+                    FrameWork::Unscorable {
+                        header: header.clone(),
+                        detections,
+                        status: crate::pipeline::Status::BadInput(format!("network_failed: {e}")),
+                    }
+                    .run(&mut pipeline)
+                });
+                let Ok(mut ran) = ran else { continue };
+                let network_ms = ran.scene.is_some().then(|| ran.network_us() * 1e-3);
+                let latency_ms = job
+                    .received
+                    .map(|t| t.elapsed().as_secs_f64() * 1e3)
+                    .unwrap_or(0.0);
+                let outputs = frame_outputs(
+                    &header,
+                    &ran.detections,
+                    &ran.results,
+                    &names,
+                    &settings,
+                    latency_ms,
+                );
+                let job_overlay = if overlay {
+                    OverlayJob::new(&mut ran, &outputs, &axis_mm)
+                } else {
+                    None
+                };
+                let statuses = ran.results.iter().map(|r| r.status.name()).collect();
+                let sent = done.blocking_send(Done::Outputs {
+                    outputs,
+                    statuses,
+                    received: job.received,
+                    network_ms,
+                });
+                if sent.is_err() {
+                    break;
+                }
+                if let Some(img) = job_overlay.and_then(OverlayJob::encode) {
+                    let _ = done.blocking_send(Done::Overlay(img));
+                }
+            }
+        })
+        .expect("spawning a thread")
+}
