@@ -20,9 +20,10 @@ metapose:
     slop_ms: 5.0
     max_camera_info_age_ms: 1000.0
     sync_queue: 8
-    # Keep-last depths: inputs (best effort, sensor data) and outputs (reliable).
+    # Keep-last depths: inputs (best effort, sensor data) and outputs (reliable; deep enough
+    # for a burst of unscored frames to reach a slow subscriber).
     input_depth: 5
-    output_depth: 10
+    output_depth: 100
     # onnxruntime intra-op threads.
     threads: 2
     # Publish ~/overlay/compressed (JPEG: box in verdict colour, keypoints, pose axes).

@@ -22,7 +22,9 @@ until grep -q "metapose node running" "$out/node.log"; do
   kill -0 $node 2>/dev/null || { cat "$out/node.log"; exit 1; }
   sleep 0.2
 done
-sleep 2
+# Outputs are volatile: start the data only once the recorder has found the node's publishers.
+until grep -q "publisher found on /metapose/pose_failures" "$out/record.log"; do sleep 0.2; done
+sleep 1
 echo "node-demo: playing bags/demo.mcap (10 s) into the node"
 "$bin" bag play bags/demo.mcap --loopback-only --wait-for-subscribers 20 \
   --topics /camera/image_raw/compressed,/camera/camera_info,/detections > "$out/play.json"

@@ -4,7 +4,8 @@
 //!
 //! An image and a detection array form a frame when their stamps differ by at most the slop;
 //! the frame takes the camera info nearest in stamp among those received (at most
-//! `max_info_age_ns` away). Inputs that can no longer be matched (everything newer has passed
+//! `max_info_age_ns` away). It waits for a camera info only when none within the slop or
+//! earlier within the age limit has arrived. Inputs that can no longer be matched (everything newer has passed
 //! them by more than the slop, or a queue overflowed) come out as [`SyncEvent::Dropped`] with the
 //! reason, so that no detection disappears silently.
 
@@ -163,14 +164,20 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
             self.detections.front().map(|(s, _)| *s),
         ) {
             if si.abs_diff(sd) <= slop {
-                // A camera info stamped after the image may still come (bags write the image
-                // first): wait for one within the slop unless newer inputs have passed it.
+                // Without a camera info within the slop, an earlier one within the age limit
+                // serves at once (a camera publishing camera_info slower than images must not
+                // delay every frame). With none at all, one stamped after the image may still
+                // come (bags may write it after the image): wait until newer inputs pass.
                 let exact = self.infos.iter().any(|(s, _)| s.abs_diff(si) <= slop);
+                let earlier = self
+                    .infos
+                    .iter()
+                    .any(|(s, _)| *s <= si && si - s <= self.config.max_info_age_ns);
                 let passed = self.flushing
                     || self.infos.back().is_some_and(|(s, _)| *s > si + slop)
                     || self.images.len() > 1
                     || self.detections.len() > 1;
-                if !exact && !passed {
+                if !exact && !earlier && !passed {
                     break;
                 }
                 let info = self.nearest_info(si);
@@ -272,12 +279,33 @@ mod tests {
                 reason: "no_image"
             }]
         );
-        s.push_detections(300, "d300");
-        let ev = s.flush();
-        // At the end nothing newer can come: the nearest info (300 ns away, within the age
-        // limit) is used.
+        // The info 300 ns earlier is within the age limit: used at once, no waiting.
+        let ev = s.push_detections(300, "d300");
         assert!(
             matches!(ev.as_slice(), [Ev::Frame { stamp_ns: 300, .. }]),
+            "{ev:?}"
+        );
+        assert!(s.flush().is_empty());
+    }
+
+    #[test]
+    fn camera_info_slower_than_images_does_not_delay_frames() {
+        let mut s = sync();
+        s.push_info(0, 1);
+        for t in [100u64, 200, 300] {
+            s.push_image(t, "i");
+            let ev = s.push_detections(t, "d");
+            assert!(
+                matches!(ev.as_slice(), [Ev::Frame { stamp_ns, info: 1, .. }] if *stamp_ns == t),
+                "frame {t} waited: {ev:?}"
+            );
+        }
+        // Beyond the age limit it waits for a newer one instead.
+        s.push_image(1500, "i");
+        assert!(s.push_detections(1500, "d").is_empty());
+        let ev = s.push_info(1502, 2);
+        assert!(
+            matches!(ev.as_slice(), [Ev::Frame { info: 2, .. }]),
             "{ev:?}"
         );
     }

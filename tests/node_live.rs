@@ -39,7 +39,7 @@ const NODE_INPUTS: [&str; 4] = [
 fn drive(dir: &Path, bag: &Path, node_params: &[&str], rate: &str) -> (serde_json::Value, PathBuf) {
     let d = domain();
     let recorded = dir.join("recorded.mcap");
-    let rec = Proc::start(
+    let mut rec = Proc::start(
         "record",
         dir,
         d,
@@ -56,8 +56,14 @@ fn drive(dir: &Path, bag: &Path, node_params: &[&str], rate: &str) -> (serde_jso
     args.extend(node_params);
     let mut node = Proc::start("node", dir, d, &args);
     node.wait_for_log("metapose node running", Duration::from_secs(60));
-    // Let the recorder and the node match each other's endpoints before any output exists.
-    std::thread::sleep(Duration::from_secs(2));
+    // The recorder must see the node's publishers before any output exists (volatile QoS).
+    for t in ["pose_failures", "detections_3d", "accepted", "reestimate"] {
+        rec.wait_for_log(
+            &format!("publisher found on /metapose/{t}"),
+            Duration::from_secs(60),
+        );
+    }
+    std::thread::sleep(Duration::from_secs(1));
     let play = Proc::start(
         "play",
         dir,

@@ -189,6 +189,10 @@ pub fn record(out: &Path, options: &RecordOptions) -> Result<RecordSummary, Reco
         let mut last: Option<Instant> = None;
         let mut summary = RecordSummary::default();
         let mut term = signal_term();
+        // Say once per topic when a publisher is discovered, so scripts can start the data
+        // only when it will be recorded.
+        let mut waiting: Vec<String> = options.topics.iter().map(|(t, _)| t.clone()).collect();
+        let mut discovery = tokio::time::interval(Duration::from_millis(100));
         loop {
             let limit = options
                 .duration_s
@@ -208,6 +212,15 @@ pub fn record(out: &Path, options: &RecordOptions) -> Result<RecordSummary, Reco
                 _ = tokio::signal::ctrl_c() => break,
                 _ = term.recv() => break,
                 _ = timer => break,
+                _ = discovery.tick(), if !waiting.is_empty() => {
+                    waiting.retain(|t| {
+                        let found = node.publisher_count(t) > 0;
+                        if found {
+                            tracing::info!("recording: publisher found on {t}");
+                        }
+                        !found
+                    });
+                }
                 got = rx.next() => match got {
                     Some((ch, t, payload)) => {
                         bag.write_payload(ch, t, &payload)?;

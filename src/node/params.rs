@@ -185,7 +185,7 @@ impl Default for NodeParams {
             max_camera_info_age_ms: 1000.0,
             sync_queue: 8,
             input_depth: 5,
-            output_depth: 10,
+            output_depth: 100,
             threads: 2,
             overlay: false,
             reestimate_cooldown_s: 1.0,
