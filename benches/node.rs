@@ -49,19 +49,7 @@ fn load_frames() -> Vec<Frame> {
             "/camera/image_raw/compressed" => {
                 let c: CompressedImage = m.decode().unwrap();
                 let rgb = image::load_from_memory(&c.data).unwrap().to_rgb8();
-                let (w, h) = rgb.dimensions();
-                images.insert(
-                    c.header.stamp.to_nanos(),
-                    Image {
-                        header: c.header,
-                        height: h,
-                        width: w,
-                        encoding: "rgb8".into(),
-                        is_bigendian: 0,
-                        step: 3 * w,
-                        data: rgb.into_raw(),
-                    },
-                );
+                images.insert(c.header.stamp.to_nanos(), Image::rgb8(c.header, rgb));
             }
             "/camera/camera_info" => {
                 let i: CameraInfo = m.decode().unwrap();

@@ -59,6 +59,15 @@ pub enum Status {
 }
 
 impl Status {
+    /// For [`Status::BadInput`], the specific reason's name (the text before the first `:`,
+    /// e.g. `no_camera_info`); `None` for every other status.
+    pub fn input_reason(&self) -> Option<&str> {
+        match self {
+            Status::BadInput(s) => Some(s.split(':').next().unwrap_or(s)),
+            _ => None,
+        }
+    }
+
     /// A short machine-readable name (`ok`, `no_detector`, …) for counters and reports.
     pub fn name(&self) -> &'static str {
         match self {

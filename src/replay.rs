@@ -379,9 +379,9 @@ pub fn replay(
                     Work::Frame(work) => work,
                 };
                 let stamp = work.header().stamp.to_nanos();
-                let mut ran = work.run(pipeline).map_err(|source| ReplayError::Network {
+                let mut ran = work.run(pipeline).map_err(|f| ReplayError::Network {
                     stamp_ns: stamp,
-                    source,
+                    source: f.source,
                 })?;
                 let k = match &ran.scene {
                     Some((_, camera)) => {

@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::live::{domain, messages, Proc};
+use common::live::{domain, messages, replay_demo, Proc};
 use metapose::bag::BagReader;
 use metapose::ros::msgs::geometry_msgs::Pose;
 use metapose::ros::msgs::metapose_msgs::PoseFailureArray;
@@ -184,23 +184,7 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
     assert_eq!(summary["problems"], json!({}), "{summary}");
     let got: Value = serde_json::from_str(&std::fs::read_to_string(&out_json).unwrap()).unwrap();
 
-    let replayed = dir.join("replayed.mcap");
-    let out = Command::new(env!("CARGO_BIN_EXE_metapose"))
-        .args([
-            "replay",
-            "bags/demo.mcap",
-            "--out",
-            replayed.to_str().unwrap(),
-            "--no-overlays",
-        ])
-        .current_dir(common::repo())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let replayed = replay_demo(&dir);
     let expected: BTreeMap<u64, PoseFailureArray> =
         messages::<PoseFailureArray>(&replayed, "/metapose/pose_failures")
             .into_iter()

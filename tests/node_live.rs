@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use common::live::{domain, last_json, messages, Proc};
+use common::live::{domain, last_json, messages, replay_demo, Proc};
 use metapose::bag::{BagOptions, BagReader, BagWriter};
 use metapose::ros::msgs::builtin_interfaces::Time;
 use metapose::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
@@ -113,23 +113,7 @@ fn node_fed_by_bag_play_answers_like_replay() {
     assert_eq!(summary["frames_scored"], 100, "{summary}");
     assert_eq!(summary["problems"], serde_json::json!({}), "{summary}");
 
-    let replayed = dir.join("replayed.mcap");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_metapose"))
-        .args([
-            "replay",
-            demo.to_str().unwrap(),
-            "--out",
-            replayed.to_str().unwrap(),
-        ])
-        .args(["--no-overlays"])
-        .current_dir(common::repo())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let replayed = replay_demo(&dir);
 
     let topic = |t: &str| format!("/metapose/{t}");
     let live = by_stamp(
@@ -224,16 +208,7 @@ fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
     let dir = tmp("node-bad");
     let (jpeg, info, dets) = demo_frame();
     let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
-    let (w, h) = rgb.dimensions();
-    let raw = Image {
-        header: Header::default(),
-        height: h,
-        width: w,
-        encoding: "rgb8".into(),
-        is_bigendian: 0,
-        step: 3 * w,
-        data: rgb.into_raw(),
-    };
+    let raw = Image::rgb8(Header::default(), rgb);
     let stamp = |s: f64| Time::from_nanos(1_800_000_000_000_000_000 + (s * 1e9) as u64);
     let hdr = |s: f64| Header {
         stamp: stamp(s),

@@ -149,7 +149,11 @@ pub fn write_bag(
         if options.compressed {
             bag.write(image_ch, stamp_ns, &jpeg_message(&frame, &header)?)?;
         } else {
-            bag.write(image_ch, stamp_ns, &raw_message(&frame, &header))?;
+            bag.write(
+                image_ch,
+                stamp_ns,
+                &Image::rgb8(header.clone(), frame.image.clone()),
+            )?;
         }
         bag.write(info_ch, stamp_ns, &camera_info(&frame, &header))?;
         let dets = detections(&frame, &header, options.noise.as_ref());
@@ -163,18 +167,6 @@ pub fn write_bag(
     }
     bag.finish()?;
     Ok(summary)
-}
-
-fn raw_message(frame: &BopFrame, header: &Header) -> Image {
-    Image {
-        header: header.clone(),
-        height: frame.image.height(),
-        width: frame.image.width(),
-        encoding: "rgb8".into(),
-        is_bigendian: 0,
-        step: 3 * frame.image.width(),
-        data: frame.image.as_raw().clone(),
-    }
 }
 
 fn jpeg_message(frame: &BopFrame, header: &Header) -> Result<CompressedImage, FromBopError> {

@@ -11,9 +11,12 @@ use futures::stream::Stream;
 
 use super::mailbox::Mailbox;
 use super::stats::Stats;
-use crate::ros::convert::{camera_from_info, compressed_to_rgb, image_to_rgb};
+use image::RgbImage;
+
+use crate::ros::convert::{camera_from_info, compressed_to_rgb, image_to_rgb, InputError};
 use crate::ros::frame::{FrameWork, InputEvent, InputSync};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::std_msgs::Header;
 use crate::ros::msgs::vision_msgs::Detection2DArray;
 
 /// Work the input side hands to the worker: what to run and when its image arrived.
@@ -65,36 +68,20 @@ impl Intake {
                             "stale_frame",
                             "a newer frame arrived before the network was free; the older one is reported unscored",
                         );
-                        let FrameWork::Scorable {
-                            header, detections, ..
-                        } = stale.work
-                        else {
-                            unreachable!("only scorable work goes in the frame slot")
-                        };
                         self.unscorable(Job {
-                            work: FrameWork::Unscorable {
-                                header,
-                                detections,
-                                status: crate::pipeline::Status::BadInput(
-                                    "stale_frame: dropped for a newer frame while the network was busy"
-                                        .into(),
-                                ),
-                            },
+                            work: stale.work.into_unscorable(
+                                "stale_frame: dropped for a newer frame while the network was busy",
+                            ),
                             received: stale.received,
                         });
                     }
                 }
                 FrameWork::Unscorable { ref status, .. } => {
-                    let reason = match status {
-                        crate::pipeline::Status::BadInput(s) => {
-                            s.split(':').next().unwrap_or("bad_input").to_string()
-                        }
-                        other => other.name().to_string(),
-                    };
+                    let reason = status.input_reason().unwrap_or(status.name());
                     // Bad images and camera infos were counted when they arrived.
                     if reason != "bad_image" && reason != "bad_camera_info" {
-                        self.stats
-                            .problem(&reason, &format!("detections not scored: {status:?}"));
+                        let detail = format!("detections not scored: {status:?}");
+                        self.stats.problem(reason, &detail);
                     }
                     self.unscorable(job);
                 }
@@ -114,6 +101,18 @@ impl Intake {
         }
     }
 
+    /// A received image, decoded or not: counted, timed, into the matcher.
+    fn image(&mut self, header: Header, rgb: Result<RgbImage, InputError>) -> Vec<InputEvent> {
+        self.stats.received("image");
+        let stamp = header.stamp.to_nanos();
+        self.received_at.insert(stamp, Instant::now());
+        let rgb = rgb.map_err(|e| {
+            self.stats.problem(e.name(), &e.to_string());
+            e.to_string()
+        });
+        self.sync.push_image(stamp, (header, rgb))
+    }
+
     pub(super) fn on_input(&mut self, input: Input) {
         let events = match input {
             Input::Bad(topic, why) => {
@@ -124,24 +123,12 @@ impl Intake {
                 return;
             }
             Input::Image(img) => {
-                self.stats.received("image");
-                let stamp = img.header.stamp.to_nanos();
-                self.received_at.insert(stamp, Instant::now());
-                let rgb = image_to_rgb(&img).map_err(|e| {
-                    self.stats.problem(e.name(), &e.to_string());
-                    e.to_string()
-                });
-                self.sync.push_image(stamp, (img.header, rgb))
+                let rgb = image_to_rgb(&img);
+                self.image(img.header, rgb)
             }
             Input::Compressed(img) => {
-                self.stats.received("image");
-                let stamp = img.header.stamp.to_nanos();
-                self.received_at.insert(stamp, Instant::now());
-                let rgb = compressed_to_rgb(&img).map_err(|e| {
-                    self.stats.problem(e.name(), &e.to_string());
-                    e.to_string()
-                });
-                self.sync.push_image(stamp, (img.header, rgb))
+                let rgb = compressed_to_rgb(&img);
+                self.image(img.header, rgb)
             }
             Input::Info(info) => {
                 self.stats.received("camera_info");

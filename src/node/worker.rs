@@ -8,7 +8,7 @@ use super::intake::Job;
 use super::mailbox::{Mailbox, Next};
 use crate::pipeline::Pipeline;
 use crate::ros::convert::{frame_outputs, FrameOutputs, OutputSettings};
-use crate::ros::frame::{axis_lengths_mm, FrameWork, OverlayJob};
+use crate::ros::frame::{axis_lengths_mm, OverlayJob};
 use crate::ros::msgs::sensor_msgs::CompressedImage;
 
 /// What the worker hands back.
@@ -40,20 +40,10 @@ pub(super) fn spawn_worker(
                 let job = match next {
                     Next::Frame(j) | Next::Unscorable(j) => j,
                 };
-                let header = job.work.header().clone();
-                let detections = match &job.work {
-                    FrameWork::Scorable { detections, .. } => detections.clone(),
-                    FrameWork::Unscorable { .. } => Vec::new(),
-                };
-                let ran = job.work.run(&mut pipeline).or_else(|e| {
+                let ran = job.work.run(&mut pipeline).or_else(|failure| {
                     // The network failed on the whole frame: its detections leave unscored.
-                    tracing::error!(error = %e, "keypoint network failed on a frame");
-                    FrameWork::Unscorable {
-                        header: header.clone(),
-                        detections,
-                        status: crate::pipeline::Status::BadInput(format!("network_failed: {e}")),
-                    }
-                    .run(&mut pipeline)
+                    tracing::error!(error = %failure, "keypoint network failed on a frame");
+                    failure.into_unscorable().run(&mut pipeline)
                 });
                 let Ok(mut ran) = ran else { continue };
                 let network_ms = ran.scene.is_some().then(|| ran.network_us() * 1e-3);
@@ -62,7 +52,7 @@ pub(super) fn spawn_worker(
                     .map(|t| t.elapsed().as_secs_f64() * 1e3)
                     .unwrap_or(0.0);
                 let outputs = frame_outputs(
-                    &header,
+                    &ran.header,
                     &ran.detections,
                     &ran.results,
                     &names,

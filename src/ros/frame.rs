@@ -132,11 +132,27 @@ impl FrameWork {
         }
     }
 
+    /// The same detections, unscored with `reason` (`"<name>: <detail>"`): a frame dropped or
+    /// failed after matching. Work already unscorable keeps its own reason.
+    pub fn into_unscorable(self, reason: &str) -> Self {
+        match self {
+            FrameWork::Scorable {
+                header, detections, ..
+            } => FrameWork::Unscorable {
+                header,
+                detections,
+                status: Status::BadInput(reason.to_string()),
+            },
+            unscorable => unscorable,
+        }
+    }
+
     /// Runs the pipeline (scorable work) or fills in unscored results (the rest).
     ///
     /// # Errors
-    /// [`NetworkError`] when the network fails on the whole frame.
-    pub fn run(self, pipeline: &mut Pipeline) -> Result<RanFrame, NetworkError> {
+    /// [`FrameFailure`] when the network fails on the whole frame; it hands the frame's header
+    /// and detections back so that they can still be reported.
+    pub fn run(self, pipeline: &mut Pipeline) -> Result<RanFrame, FrameFailure> {
         match self {
             FrameWork::Unscorable {
                 header,
@@ -173,7 +189,17 @@ impl FrameWork {
                     },
                     camera: &camera,
                     detections: &boxes,
-                })?;
+                });
+                let results = match results {
+                    Ok(r) => r,
+                    Err(source) => {
+                        return Err(FrameFailure {
+                            source,
+                            header,
+                            detections,
+                        })
+                    }
+                };
                 Ok(RanFrame {
                     header,
                     detections,
@@ -181,6 +207,29 @@ impl FrameWork {
                     scene: Some((image, camera)),
                 })
             }
+        }
+    }
+}
+
+/// The network failed on a whole frame; the frame's inputs come back with the error.
+#[derive(Debug, thiserror::Error)]
+#[error("{source}")]
+pub struct FrameFailure {
+    /// The network's error.
+    pub source: NetworkError,
+    /// The frame's header.
+    pub header: Header,
+    /// Its detections, input order.
+    pub detections: Vec<InputDetection>,
+}
+
+impl FrameFailure {
+    /// The frame's detections as unscored work (reason `network_failed`).
+    pub fn into_unscorable(self) -> FrameWork {
+        FrameWork::Unscorable {
+            header: self.header,
+            detections: self.detections,
+            status: Status::BadInput(format!("network_failed: {}", self.source)),
         }
     }
 }

@@ -126,6 +126,25 @@ pub fn last_json(stdout: &str) -> serde_json::Value {
     serde_json::from_str(line).unwrap()
 }
 
+/// `metapose replay bags/demo.mcap` (no overlays) into `dir/replayed.mcap`, the reference the
+/// live node is compared with.
+pub fn replay_demo(dir: &Path) -> PathBuf {
+    let replayed = dir.join("replayed.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_metapose"))
+        .args(["replay", "bags/demo.mcap", "--out"])
+        .arg(&replayed)
+        .arg("--no-overlays")
+        .current_dir(super::repo())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    replayed
+}
+
 /// Every message of `topic` in `bag`, decoded as `T`, in file order.
 pub fn messages<T: RosMessage>(bag: &Path, topic: &str) -> Vec<T> {
     BagReader::open(bag)

@@ -24,6 +24,23 @@ pub struct Image {
     pub data: Vec<u8>,
 }
 
+impl Image {
+    /// 8-bit RGB as an `rgb8` message (unpadded rows); `ros::convert::image_to_rgb` reads it
+    /// back.
+    pub fn rgb8(header: Header, image: image::RgbImage) -> Self {
+        let (width, height) = image.dimensions();
+        Self {
+            header,
+            height,
+            width,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: 3 * width,
+            data: image.into_raw(),
+        }
+    }
+}
+
 /// `sensor_msgs/CompressedImage`: a JPEG or PNG buffer.
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct CompressedImage {
