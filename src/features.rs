@@ -13,9 +13,11 @@
 //! takes part, also those PnP left out. Column order is [`feature_names`]'s.
 
 use nalgebra::{Point2, Vector3};
+use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
 use crate::geometry::Pose;
+use crate::mask::MaskConsistency;
 
 /// Why features could not be computed for a detection.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -151,6 +153,81 @@ pub fn render_free(input: &FeatureInput<'_>) -> Result<Vec<f64>, FeatureError> {
     Ok(out)
 }
 
+/// What Meta Pose-Full adds to a detection: the network's keypoints on a render of the object
+/// at the estimated pose (same crop as the image's) and the mask consistency.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RenderCheck {
+    /// Keypoints predicted on the render, `[u, v, s]` (px, confidence), model-card order.
+    pub keypoints: Vec<[f64; 3]>,
+    /// Observed mask against the rendered one.
+    pub mask: MaskConsistency,
+}
+
+/// Column names of Meta Pose-Full for K keypoints: [`feature_names`], then `d_render[i]`,
+/// `d_center[i]`, `mask_chamfer`, `mask_coverage`.
+pub fn full_feature_names(k: usize) -> Vec<String> {
+    let mut names = feature_names(k);
+    names.extend((0..k).map(|i| format!("d_render[{i}]")));
+    names.extend((0..k).map(|i| format!("d_center[{i}]")));
+    names.push("mask_chamfer".into());
+    names.push("mask_coverage".into());
+    names
+}
+
+/// Meta Pose-Full's features, in [`full_feature_names`] order: the render-free ones, then per
+/// keypoint `d_render = t_z · ‖x_im − x_render‖` and `d_center = t_z · mean(‖x_im − c‖,
+/// ‖x_repr − c‖, ‖x_render − c‖)` with `c` the centroid of the three, then `t_z · chamfer`
+/// (px·m) and the boundary coverage (t_z in metres, as the render-free features).
+///
+/// # Errors
+/// As [`render_free_into`], and [`FeatureError::CountMismatch`] when the render's keypoints
+/// differ in number from the model's; a non-finite render keypoint is
+/// [`FeatureError::NonFinite`] with `what = "render keypoint"`.
+pub fn full_features(
+    input: &FeatureInput<'_>,
+    check: &RenderCheck,
+) -> Result<Vec<f64>, FeatureError> {
+    let mut out = Vec::new();
+    render_free_into(input, &mut out)?;
+    let k = input.model_keypoints_mm.len();
+    if check.keypoints.len() != k {
+        return Err(FeatureError::CountMismatch {
+            model: k,
+            predicted: check.keypoints.len(),
+            confidences: check.keypoints.len(),
+        });
+    }
+    let t_z_m = input.pose.translation_mm.z * 1e-3;
+    let mut centre = Vec::with_capacity(k);
+    let mut render = Vec::with_capacity(k);
+    for (i, (x, model)) in input
+        .keypoints_px
+        .iter()
+        .zip(input.model_keypoints_mm)
+        .enumerate()
+    {
+        let r = Point2::new(check.keypoints[i][0], check.keypoints[i][1]);
+        if !(r.x.is_finite() && r.y.is_finite()) {
+            return Err(FeatureError::NonFinite {
+                what: "render keypoint",
+                index: i,
+            });
+        }
+        let repr = input
+            .intrinsics
+            .project(&input.pose.transform(model))
+            .ok_or(FeatureError::BehindCamera { index: i })?;
+        render.push(t_z_m * (x - r).norm());
+        let c = Point2::from((x.coords + repr.coords + r.coords) / 3.0);
+        centre.push(t_z_m * ((x - c).norm() + (repr - c).norm() + (r - c).norm()) / 3.0);
+    }
+    out.extend(render);
+    out.extend(centre);
+    out.push(t_z_m * check.mask.chamfer_px);
+    out.push(check.mask.coverage);
+    Ok(out)
+}
+
 /// The max-confidence baseline's score: u* = max_i (1 − s_i) (higher = more likely failure).
 pub fn max_uncertainty(confidences: &[f64]) -> f64 {
     confidences
@@ -215,6 +292,74 @@ mod tests {
         assert_eq!(feature_names(4)[2], "d_rel[0,3]");
         assert_eq!(feature_names(4)[15], "d_repr[3]");
         assert!((max_uncertainty(&conf) - 0.8).abs() < 1e-15);
+    }
+
+    #[test]
+    fn full_features_by_hand() {
+        let k = Intrinsics::from_k(&[500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
+        let pose = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 2000.0));
+        let model = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(40.0, 0.0, 0.0),
+            Vector3::new(0.0, 40.0, 0.0),
+            Vector3::new(40.0, 40.0, 0.0),
+        ];
+        // Reprojections (320, 240), (330, 240), (320, 250), (330, 250); image keypoints on them
+        // except keypoint 1 (+6 px in u); render keypoints on them except keypoint 2 (+3 px in v).
+        let pred = [
+            Point2::new(320.0, 240.0),
+            Point2::new(336.0, 240.0),
+            Point2::new(320.0, 250.0),
+            Point2::new(330.0, 250.0),
+        ];
+        let conf = [0.9; 4];
+        let check = RenderCheck {
+            keypoints: vec![
+                [320.0, 240.0, 0.9],
+                [330.0, 240.0, 0.9],
+                [320.0, 253.0, 0.9],
+                [330.0, 250.0, 0.9],
+            ],
+            mask: MaskConsistency {
+                chamfer_px: 1.5,
+                coverage: 0.75,
+                boundary_points: 40,
+            },
+        };
+        let input = FeatureInput {
+            intrinsics: &k,
+            pose: &pose,
+            model_keypoints_mm: &model,
+            keypoints_px: &pred,
+            confidences: &conf,
+        };
+        let f = full_features(&input, &check).unwrap();
+        let names = full_feature_names(4);
+        assert_eq!(f.len(), names.len());
+        assert_eq!(f.len(), 20 + 4 + 4 + 2);
+        let free = render_free(&input).unwrap();
+        assert_eq!(f[..20], free[..]);
+        // d_render = 2 m · (0, 6, 3, 0) px.
+        assert_eq!(f[20..24], [0.0, 12.0, 6.0, 0.0]);
+        assert_eq!(names[20], "d_render[0]");
+        // d_center, keypoint 1: points (336, 240), (330, 240), (330, 240) → centroid (332, 240);
+        // distances 4, 2, 2 → mean 8/3 px · 2 m. Keypoint 2: (320, 250), (320, 250),
+        // (320, 253) → centroid (320, 251); distances 1, 1, 2 → 4/3 · 2.
+        let expect = [0.0, 16.0 / 3.0, 8.0 / 3.0, 0.0];
+        for (a, b) in f[24..28].iter().zip(expect) {
+            assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+        }
+        assert_eq!(names[24], "d_center[0]");
+        assert_eq!(f[28..], [3.0, 0.75]);
+        assert_eq!(names[28..], ["mask_chamfer", "mask_coverage"]);
+        let short = RenderCheck {
+            keypoints: vec![[0.0; 3]; 3],
+            ..check
+        };
+        assert!(matches!(
+            full_features(&input, &short),
+            Err(FeatureError::CountMismatch { .. })
+        ));
     }
 
     #[test]

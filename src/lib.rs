@@ -15,12 +15,14 @@
 pub mod bag;
 pub mod bop;
 pub mod camera;
+pub mod conformal;
 pub mod detector;
 pub mod eval;
 pub mod features;
 pub mod fuzzing;
 pub mod geometry;
 pub mod keypoints;
+pub mod mask;
 pub mod mesh;
 #[cfg(feature = "ros2")]
 pub mod node;
@@ -30,6 +32,8 @@ pub mod pipeline;
 pub mod pnp;
 #[cfg(feature = "render")]
 pub mod render;
+#[cfg(all(feature = "render", feature = "onnx"))]
+pub mod render_check;
 #[cfg(feature = "onnx")]
 pub mod replay;
 pub mod ros;

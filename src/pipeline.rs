@@ -10,7 +10,7 @@ use nalgebra::{Point2, Vector3};
 
 use crate::camera::Camera;
 use crate::detector::{DetectorError, DetectorFile};
-use crate::features::{render_free_into, FeatureInput};
+use crate::features::{render_free_into, FeatureInput, RenderCheck};
 use crate::geometry::Pose;
 use crate::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
 use crate::pnp::{solve_ransac, PnpParams, PnpProblem};
@@ -94,6 +94,12 @@ pub struct Timings {
     pub features_us: f64,
     /// Detector evaluation.
     pub detector_us: f64,
+    /// Meta Pose-Full: rendering the object at the pose (0 when not run).
+    pub render_us: f64,
+    /// Meta Pose-Full: the network on the render.
+    pub render_keypoints_us: f64,
+    /// Meta Pose-Full: mask consistency.
+    pub mask_us: f64,
 }
 
 /// The pipeline's answer for one detection.
@@ -123,6 +129,8 @@ pub struct ObjectResult {
     pub status: Status,
     /// Stage timings.
     pub timings: Timings,
+    /// Render and mask consistency, when the pipeline runs Meta Pose-Full and the pose exists.
+    pub render: Option<RenderCheck>,
 }
 
 impl ObjectResult {
@@ -147,6 +155,7 @@ impl ObjectResult {
             failed: None,
             status,
             timings: Timings::default(),
+            render: None,
         }
     }
 }
@@ -185,11 +194,17 @@ pub struct Pipeline {
     features: Vec<f64>,
     /// Each card object's keypoints (mm), converted once.
     model_keypoints: Vec<Vec<Vector3<f64>>>,
+    /// The card's objects (a copy, so that results can name them while the network runs).
+    objects: Vec<crate::keypoints::CardObject>,
+    /// Meta Pose-Full's renderer, when enabled.
+    #[cfg(feature = "render")]
+    full: Option<crate::render_check::RenderChecker>,
 }
 
 impl Pipeline {
     /// A pipeline over a loaded network, without detectors (poses only).
     pub fn new(network: KeypointNetwork, config: PipelineConfig) -> Self {
+        let objects = network.card().objects.clone();
         let model_keypoints = network
             .card()
             .objects
@@ -202,7 +217,37 @@ impl Pipeline {
             config,
             features: Vec::new(),
             model_keypoints,
+            objects,
+            #[cfg(feature = "render")]
+            full: None,
         }
+    }
+
+    /// Runs Meta Pose-Full's render and mask consistency for every posed detection from now
+    /// on (`ObjectResult::render`); the network then also runs its mask head.
+    ///
+    /// # Errors
+    /// [`NetworkError::NoMaskOutput`] when the model has no mask output.
+    #[cfg(feature = "render")]
+    pub fn enable_full(
+        &mut self,
+        checker: crate::render_check::RenderChecker,
+    ) -> Result<(), NetworkError> {
+        if !self.network.has_masks() {
+            return Err(NetworkError::NoMaskOutput {
+                model: self.network.card().model.clone(),
+            });
+        }
+        self.full = Some(checker);
+        Ok(())
+    }
+
+    /// True when Meta Pose-Full runs.
+    pub fn full_enabled(&self) -> bool {
+        #[cfg(feature = "render")]
+        return self.full.is_some();
+        #[cfg(not(feature = "render"))]
+        false
     }
 
     /// Loads `<dir>/<object>.yaml` for every object of the model card that has one.
@@ -267,13 +312,17 @@ impl Pipeline {
             owners.push(i);
         }
         let t0 = Instant::now();
-        let preds = self.network.predict(&frame.image, &requests)?;
+        let preds = if self.full_enabled() {
+            self.network.predict_with_masks(&frame.image, &requests)?
+        } else {
+            self.network.predict(&frame.image, &requests)?
+        };
         let share_us = t0.elapsed().as_secs_f64() * 1e6 / requests.len().max(1) as f64;
         let intrinsics = frame.camera.intrinsics;
         for ((req, pred), &i) in requests.iter().zip(preds).zip(&owners) {
             let r = &mut results[i];
             r.timings.keypoints_us = share_us;
-            let obj = &self.network.card().objects[req.object];
+            let obj = &self.objects[req.object];
             let model = &self.model_keypoints[req.object];
             // PnP and features work on undistorted pixels.
             let undistorted: Vec<Point2<f64>> = pred
@@ -338,6 +387,30 @@ impl Pipeline {
             if let Err(e) = feat {
                 r.status = Status::FeatureFailed(e.to_string());
                 continue;
+            }
+            #[cfg(feature = "render")]
+            if let (Some(checker), Some(observed)) = (self.full.as_mut(), pred.mask.as_deref()) {
+                let input = crate::render_check::CheckInput {
+                    intrinsics: &intrinsics,
+                    width: frame.image.width,
+                    height: frame.image.height,
+                    request: *req,
+                    obj_id: obj.id,
+                    pose: &sol.pose,
+                    observed_mask: observed,
+                    window: pred.window,
+                };
+                match checker.check(&mut self.network, &input) {
+                    Ok((check, t)) => {
+                        r.render = Some(check);
+                        r.timings.render_us = t.render_us;
+                        r.timings.render_keypoints_us = t.network_us;
+                        r.timings.mask_us = t.mask_us;
+                    }
+                    Err(e) => {
+                        tracing::warn!(object = %obj.name, error = %e, "render check failed; render-free result kept");
+                    }
+                }
             }
             let Some(det) = self.detectors.get(&obj.name).and_then(|f| {
                 f.detectors

@@ -44,6 +44,20 @@ fn eval_scores_every_detection_and_caches_records() {
         "--seed",
         "77",
     ]);
+    // A calibration split for the conformal baseline (held apart from the evaluated one).
+    run(&[
+        "synth",
+        "--out",
+        data.to_str().unwrap(),
+        "--split",
+        "val",
+        "--scenes",
+        "1",
+        "--images-per-scene",
+        "6",
+        "--seed",
+        "78",
+    ]);
     let eval_args = [
         "eval",
         "--dataset",
@@ -110,6 +124,48 @@ fn eval_scores_every_detection_and_caches_records() {
         .map(|r| r["method"].as_str().unwrap())
         .collect();
     assert!(methods.contains(&"metapose") && methods.contains(&"max-confidence"));
+    // The conformal baseline: calibrated on the val split, coverage measured on this one, and
+    // each posed record carries its pose-spread features.
+    let conformal = &rep["conformal"];
+    assert!(conformal["calibration"]
+        .as_str()
+        .unwrap()
+        .ends_with("(val)"));
+    assert_eq!(conformal["poses"], 50);
+    let coverage = conformal["coverage"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&coverage) && conformal["test_keypoints"].as_u64().unwrap() > 0);
+    let posed: Vec<&Value> = records.iter().filter(|r| r["R"].is_array()).collect();
+    let spread: Vec<&Value> = posed
+        .iter()
+        .filter(|r| r["conformal"].is_object())
+        .copied()
+        .collect();
+    // Objects too rare in the one-scene calibration split get no sets; the others do.
+    assert!(posed.is_empty() || !spread.is_empty());
+    for r in spread {
+        let c = &r["conformal"];
+        let (mean, max) = (
+            c["mean_deg"].as_f64().unwrap(),
+            c["max_deg"].as_f64().unwrap(),
+        );
+        assert!(
+            (0.0..=180.0).contains(&mean) && mean <= max && max <= 180.0,
+            "{c}"
+        );
+    }
+    // Runtime per image for every method the records have timings of.
+    if !posed.is_empty() {
+        let rt: Vec<&str> = rep["runtime"]["methods"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| m["method"].as_str().unwrap())
+            .collect();
+        assert!(
+            rt.contains(&"metapose") && rt.contains(&"max-confidence"),
+            "{rt:?}"
+        );
+    }
     // Second run reuses the records (and gives the same report).
     let t0 = std::time::Instant::now();
     run(&eval_args);

@@ -64,6 +64,16 @@ class HourglassNet(nn.Module):
         self.merge_f = nn.ModuleList([nn.Conv2d(ch, ch, 1) for _ in range(stacks - 1)])
         self.merge_h = nn.ModuleList([nn.Conv2d(out_channels, ch, 1) for _ in range(stacks - 1)])
 
+    def forward_with_features(self, x):
+        """Last stack's heatmaps and the features its head reads (ch x M x M)."""
+        x = self.stem(x)
+        for i in range(self.stacks):
+            f = self.feats[i](self.hgs[i](x))
+            h = self.heads[i](f)
+            if i < self.stacks - 1:
+                x = x + self.merge_f[i](f) + self.merge_h[i](h)
+        return h, f
+
     def forward(self, x, all_stacks=False):
         x = self.stem(x)
         outs = []
@@ -76,15 +86,34 @@ class HourglassNet(nn.Module):
         return outs if all_stacks else outs[-1]
 
 
-class ExportWrapper(nn.Module):
-    """What goes into the ONNX file: normalised NCHW float32 input -> last stack's heatmaps."""
+class MaskHead(nn.Module):
+    """Visible-mask head on the frozen keypoint features: one logit map per object (M x M,
+    the heatmap grid), trained on the testbed's mask_visib (train/train_mask.py)."""
 
-    def __init__(self, net):
+    def __init__(self, objects, ch=128, mid=64):
+        super().__init__()
+        self.c1 = nn.Conv2d(ch, mid, 3, padding=1)
+        self.c2 = nn.Conv2d(mid, mid, 3, padding=1)
+        self.out = nn.Conv2d(mid, objects, 1)
+
+    def forward(self, f):
+        return self.out(F.relu(self.c2(F.relu(self.c1(f)))))
+
+
+class ExportWrapper(nn.Module):
+    """What goes into the ONNX file: normalised NCHW float32 input -> last stack's heatmaps
+    (and, with a mask head, per-object visible-mask probabilities on the heatmap grid)."""
+
+    def __init__(self, net, mask_head=None):
         super().__init__()
         self.net = net
+        self.mask_head = mask_head
 
     def forward(self, x):
-        return self.net(x, all_stacks=False)
+        if self.mask_head is None:
+            return self.net(x, all_stacks=False)
+        h, f = self.net.forward_with_features(x)
+        return h, torch.sigmoid(self.mask_head(f))
 
 
 def n_params(m):

@@ -5,12 +5,16 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::bop::BopDataset;
+use metapose::conformal::Sampling;
+use metapose::eval::conformal::{annotate, calibrate};
 use metapose::eval::dataset::{run_dataset_with, BoxNoise, DatasetRun};
-use metapose::eval::folder::{model_keypoints, write_report_folder};
+use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
 use metapose::eval::records::{read_records, write_records, Record};
 use metapose::eval::report::ProtocolSettings;
+use metapose::eval::runtime::runtime_table;
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig};
+use metapose::render_check::RenderChecker;
 use serde::{Deserialize, Serialize};
 
 /// Arguments of `metapose eval`.
@@ -52,6 +56,20 @@ pub struct Args {
     /// Re-run the pipeline even if cached records match.
     #[arg(long)]
     fresh: bool,
+    /// Split of the same dataset that calibrates the conformal baseline (held apart from the
+    /// protocol's training and test data); the baseline is left out when it does not exist.
+    #[arg(long, default_value = "val")]
+    calibration_split: String,
+    /// Miscoverage α of the conformal keypoint sets (coverage 1 − α).
+    #[arg(long, default_value_t = 0.1)]
+    conformal_alpha: f64,
+    /// Poses sampled from the conformal sets per detection.
+    #[arg(long, default_value_t = 50)]
+    conformal_poses: usize,
+    /// Also run Meta Pose-Full (render at the pose, network on the render, mask consistency;
+    /// needs a model with a mask output and the dataset's meshes in `<dataset>/models`).
+    #[arg(long)]
+    full: bool,
 }
 
 /// What the cached records were made from; a mismatch re-runs the pipeline.
@@ -65,76 +83,133 @@ struct CacheKey {
     box_scale_noise: f64,
     seed: u64,
     max_images: Option<usize>,
+    full: bool,
 }
 
-/// Runs the evaluation.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&args.report)
-        .with_context(|| format!("creating {}", args.report.display()))?;
-    let dataset = BopDataset::open(&args.dataset, &args.split)?;
+/// The records of one split: from the cache in `report/<name>.jsonl` when its key matches,
+/// else from running the pipeline (and then cached).
+fn split_records(
+    args: &Args,
+    split: &str,
+    name: &str,
+    pipeline: &mut Pipeline,
+) -> anyhow::Result<Vec<Record>> {
+    let dataset = BopDataset::open(&args.dataset, split)?;
     let card_meta = std::fs::metadata(&args.model)
         .with_context(|| format!("model card {}", args.model.display()))?;
     let key = CacheKey {
         dataset: args.dataset.display().to_string(),
-        split: args.split.clone(),
+        split: split.to_string(),
         model_card: args.model.display().to_string(),
         model_card_bytes: card_meta.len(),
         box_centre_noise: args.box_centre_noise,
         box_scale_noise: args.box_scale_noise,
         seed: args.seed,
         max_images: args.max_images,
+        full: pipeline.full_enabled(),
     };
-    let records_path = args.report.join("records.jsonl");
-    let key_path = args.report.join("records.key.json");
+    let records_path = args.report.join(format!("{name}.jsonl"));
+    let key_path = args.report.join(format!("{name}.key.json"));
     let cached = (!args.fresh)
         .then(|| std::fs::read_to_string(&key_path).ok())
         .flatten()
         .and_then(|s| serde_json::from_str::<CacheKey>(&s).ok())
         .is_some_and(|k| k == key)
         && records_path.exists();
+    if cached {
+        tracing::info!(path = %records_path.display(), "reusing cached records");
+        return Ok(read_records(&records_path)?);
+    }
+    let noise = (args.box_centre_noise > 0.0 || args.box_scale_noise > 0.0).then_some(BoxNoise {
+        centre_sigma: args.box_centre_noise,
+        scale_sigma: args.box_scale_noise,
+        seed: args.seed,
+    });
+    let mut total = 0usize;
+    for &id in dataset.scene_ids() {
+        total += dataset.scene(id)?.camera.len();
+    }
+    let total = total.min(args.max_images.unwrap_or(usize::MAX));
+    let bar = indicatif::ProgressBar::new(total as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} images {per_sec} eta {eta} {msg}",
+        )
+        .expect("valid template"),
+    );
+    bar.set_message(split.to_string());
+    let mut out = Vec::new();
+    run_dataset_with(
+        &dataset,
+        pipeline,
+        &DatasetRun {
+            noise,
+            max_images: args.max_images,
+        },
+        |recs, images| {
+            out.extend(recs);
+            bar.set_position(images as u64);
+            bar.set_message(format!("{split}: {} detections", out.len()));
+        },
+    )?;
+    bar.finish();
+    write_records(&records_path, &out)?;
+    std::fs::write(&key_path, serde_json::to_string_pretty(&key)?)?;
+    Ok(out)
+}
+
+/// Runs the evaluation.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.report)
+        .with_context(|| format!("creating {}", args.report.display()))?;
     let network = KeypointNetwork::load(&args.model, args.threads)?;
     let card = network.card().clone();
-    let mut records: Vec<Record> = if cached {
-        tracing::info!(path = %records_path.display(), "reusing cached records");
-        read_records(&records_path)?
-    } else {
-        let mut pipeline = Pipeline::new(network, PipelineConfig::default());
-        let noise =
-            (args.box_centre_noise > 0.0 || args.box_scale_noise > 0.0).then_some(BoxNoise {
-                centre_sigma: args.box_centre_noise,
-                scale_sigma: args.box_scale_noise,
-                seed: args.seed,
-            });
-        let mut total = 0usize;
-        for &id in dataset.scene_ids() {
-            total += dataset.scene(id)?.camera.len();
-        }
-        let total = total.min(args.max_images.unwrap_or(usize::MAX));
-        let bar = indicatif::ProgressBar::new(total as u64).with_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:40} {pos}/{len} images {per_sec} eta {eta} {msg}",
-            )
-            .expect("valid template"),
+    let mut pipeline = Pipeline::new(network, PipelineConfig::default());
+    let model_kp = model_keypoints(&card.objects);
+    if args.calibration_split == args.split {
+        anyhow::bail!(
+            "--calibration-split must differ from --split (the calibration is held apart)"
         );
-        let mut out = Vec::new();
-        run_dataset_with(
-            &dataset,
-            &mut pipeline,
-            &DatasetRun {
-                noise,
-                max_images: args.max_images,
-            },
-            |recs, images| {
-                out.extend(recs);
-                bar.set_position(images as u64);
-                bar.set_message(format!("{} detections", out.len()));
-            },
-        )?;
-        bar.finish();
-        write_records(&records_path, &out)?;
-        std::fs::write(&key_path, serde_json::to_string_pretty(&key)?)?;
-        out
+    }
+    // The calibration split needs keypoints only: it runs before Meta Pose-Full is switched on.
+    let calibration = if args.dataset.join(&args.calibration_split).is_dir() {
+        let recs = split_records(&args, &args.calibration_split, "calibration", &mut pipeline)?;
+        Some(calibrate(&recs, &model_kp, args.conformal_alpha)?)
+    } else {
+        tracing::warn!(
+            split = %args.calibration_split,
+            "no calibration split: the conformal baseline is left out"
+        );
+        None
     };
+    if args.full {
+        let checker = RenderChecker::new(&args.dataset.join("models"), &card, 640, 480)
+            .context("Meta Pose-Full needs a renderer (launch-free-scripts/env-render.sh)")?;
+        pipeline.enable_full(checker)?;
+    }
+    let mut records = split_records(&args, &args.split, "records", &mut pipeline)?;
+    let mut extras = ReportExtras::default();
+    if let Some(calibrations) = calibration {
+        let sampling = Sampling {
+            poses: args.conformal_poses,
+            min_confidence: pipeline.config().min_confidence,
+            pnp: pipeline.config().pnp,
+            seed: args.seed,
+        };
+        let summary = annotate(
+            &mut records,
+            &model_kp,
+            &calibrations,
+            &sampling,
+            &format!("{} ({})", args.dataset.display(), args.calibration_split),
+        );
+        tracing::info!(
+            coverage = summary.coverage,
+            alpha = args.conformal_alpha,
+            "conformal sets"
+        );
+        extras.conformal = Some(summary);
+    }
+    extras.runtime = runtime_table(&records);
     let settings = ProtocolSettings {
         taus_deg: args.tau.clone(),
         folds: args.folds,
@@ -144,8 +219,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &args.report,
         &format!("{} ({})", args.dataset.display(), args.split),
         &mut records,
-        &model_keypoints(&card.objects),
+        &model_kp,
         &settings,
+        extras,
     )?;
     print!("{md}");
     Ok(())

@@ -6,8 +6,9 @@ use std::path::PathBuf;
 use anyhow::Context;
 use metapose::bop::read_models_info;
 use metapose::eval::dataset::Symmetries;
-use metapose::eval::folder::{model_keypoints, write_report_folder};
+use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
 use metapose::eval::report::ProtocolSettings;
+use metapose::eval::runtime::runtime_table;
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig};
 use metapose::replay::{replay, ReplayOptions};
@@ -161,12 +162,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 folds: args.folds,
                 seed: args.seed,
             };
+            let runtime = runtime_table(&records);
             let (_, md) = write_report_folder(
                 dir,
                 &args.bag.display().to_string(),
                 &mut records,
                 &model_keypoints(&card.objects),
                 &settings,
+                ReportExtras {
+                    conformal: None,
+                    runtime,
+                },
             )?;
             eprint!("{md}");
         }

@@ -182,6 +182,8 @@ mod tests {
             trans_err_mm: None,
             fold: None,
             p_fail: BTreeMap::new(),
+            conformal: None,
+            render: None,
             timing_us: BTreeMap::new(),
         }
     }

@@ -566,7 +566,7 @@ pub fn sample_efficiency_all(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::eval::metrics::auprc;
     use crate::eval::protocol::assign_folds;
@@ -594,6 +594,8 @@ mod tests {
             trans_err_mm: None,
             fold: Some(0),
             p_fail: p.iter().map(|&(k, v)| (k.to_string(), v)).collect(),
+            conformal: None,
+            render: None,
             timing_us: BTreeMap::new(),
         }
     }

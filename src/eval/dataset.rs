@@ -214,6 +214,8 @@ pub fn record_for(
         trans_err_mm: trans,
         fold: None,
         p_fail: BTreeMap::new(),
+        conformal: None,
+        render: r.render.clone(),
         timing_us: [
             ("keypoints_per_crop", r.timings.keypoints_us),
             ("pnp", r.timings.pnp_us),
@@ -221,6 +223,13 @@ pub fn record_for(
             ("detector", r.timings.detector_us),
         ]
         .into_iter()
+        .chain(r.render.as_ref().map_or(Vec::new(), |_| {
+            vec![
+                ("render", r.timings.render_us),
+                ("render_keypoints", r.timings.render_keypoints_us),
+                ("mask", r.timings.mask_us),
+            ]
+        }))
         .map(|(k, v)| (k.to_string(), v))
         .collect(),
     }

@@ -11,9 +11,11 @@ use super::accuracy::{accuracy_by_occlusion, accuracy_markdown};
 use super::analysis::{
     by_visibility, sample_efficiency_all, visibility_markdown, EfficiencySettings,
 };
+use super::conformal::{conformal_markdown, ConformalSummary};
 use super::plots::{plots_markdown, write_plots};
 use super::records::{write_records, Record};
 use super::report::{evaluate, markdown, ProtocolSettings, Report};
+use super::runtime::{runtime_markdown, RuntimeTable};
 
 /// A report folder could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +58,15 @@ pub fn median_timings(records: &[Record]) -> BTreeMap<String, f64> {
         .collect()
 }
 
+/// What a report holds beyond the protocol's tables, from steps that only some front ends run.
+#[derive(Debug, Clone, Default)]
+pub struct ReportExtras {
+    /// The conformal baseline's calibration and coverage (its features are in the records).
+    pub conformal: Option<ConformalSummary>,
+    /// Per-image runtime of each method, measured in one run.
+    pub runtime: Option<RuntimeTable>,
+}
+
 /// Runs the protocol on `records` (folds and predictions are written into them) and writes the
 /// report folder; returns the report and its Markdown.
 ///
@@ -67,11 +78,14 @@ pub fn write_report_folder(
     records: &mut [Record],
     model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
     settings: &ProtocolSettings,
+    extras: ReportExtras,
 ) -> Result<(Report, String), FolderError> {
     let io = |path: PathBuf| move |source| FolderError::Io { path, source };
     std::fs::create_dir_all(dir).map_err(io(dir.to_path_buf()))?;
     let timing = median_timings(records);
     let mut report = evaluate(dataset, records, model_keypoints, settings, timing);
+    report.conformal = extras.conformal;
+    report.runtime = extras.runtime;
     report.visibility = settings
         .taus_deg
         .iter()
@@ -86,13 +100,21 @@ pub fn write_report_folder(
     let files = write_plots(dir, records, &report, &report.sample_efficiency)
         .map_err(|e| FolderError::Other(format!("plots: {e}")))?;
     let accuracy = accuracy_by_occlusion(records, model_keypoints);
-    let md = format!(
-        "{}\n{}\n{}\n{}",
+    let mut md = format!(
+        "{}\n{}\n{}\n",
         markdown(&report),
         accuracy_markdown(&accuracy),
         visibility_markdown(&report.visibility),
-        plots_markdown(dir, &files)
     );
+    if let Some(c) = &report.conformal {
+        md.push_str(&conformal_markdown(c));
+        md.push('\n');
+    }
+    if let Some(t) = &report.runtime {
+        md.push_str(&runtime_markdown(t));
+        md.push('\n');
+    }
+    md.push_str(&plots_markdown(dir, &files));
     report.accuracy = accuracy;
     let json = serde_json::to_string_pretty(&report)
         .map_err(|e| FolderError::Other(format!("report.json: {e}")))?;

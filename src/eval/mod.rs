@@ -3,6 +3,7 @@
 
 pub mod accuracy;
 pub mod analysis;
+pub mod conformal;
 #[cfg(feature = "onnx")]
 pub mod dataset;
 pub mod folder;
@@ -11,3 +12,4 @@ pub mod plots;
 pub mod protocol;
 pub mod records;
 pub mod report;
+pub mod runtime;

@@ -926,6 +926,8 @@ mod tests {
                     trans_err_mm: None,
                     fold: Some(i % 5),
                     p_fail,
+                    conformal: None,
+                    render: None,
                     timing_us: BTreeMap::new(),
                 }
             })
@@ -964,6 +966,8 @@ mod tests {
                     labels: "geodesic".into(),
                 })
                 .collect(),
+            conformal: None,
+            runtime: None,
             timing_us: BTreeMap::new(),
             visibility: Vec::new(),
             accuracy: Vec::new(),
@@ -1152,6 +1156,8 @@ mod tests {
                     trans_err_mm: Some(0.0),
                     fold: None,
                     p_fail: BTreeMap::new(),
+                    conformal: None,
+                    render: None,
                     timing_us: BTreeMap::new(),
                 });
             }

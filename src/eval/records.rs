@@ -9,7 +9,8 @@ use nalgebra::{Point2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
-use crate::features::{render_free, FeatureInput};
+use crate::conformal::PoseSpread;
+use crate::features::{full_features, render_free, FeatureInput, RenderCheck};
 use crate::geometry::Pose;
 
 /// One detection's record. Unscored detections carry what is known and `null` elsewhere.
@@ -59,6 +60,12 @@ pub struct Record {
     /// tested this detection.
     #[serde(default)]
     pub p_fail: BTreeMap<String, f64>,
+    /// The conformal baseline's pose spread (filled by `eval::conformal::annotate`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub conformal: Option<PoseSpread>,
+    /// Render and mask consistency at the PnP pose (Meta Pose-Full), when it was run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub render: Option<RenderCheck>,
     /// Stage timings of this detection, µs (`keypoints`, `pnp`, `features`, `detector`).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub timing_us: BTreeMap<String, f64>,
@@ -77,22 +84,49 @@ impl Record {
 
     /// The render-free features of this record, given the object's model keypoints (mm).
     pub fn features(&self, model_keypoints_mm: &[Vector3<f64>]) -> Option<Vec<f64>> {
-        let pose = self.pose()?;
-        let k = Intrinsics::from_k(&self.k).ok()?;
-        let px: Vec<Point2<f64>> = self
-            .keypoints
-            .iter()
-            .map(|p| Point2::new(p[0], p[1]))
-            .collect();
-        let s: Vec<f64> = self.keypoints.iter().map(|p| p[2]).collect();
-        render_free(&FeatureInput {
-            intrinsics: &k,
-            pose: &pose,
-            model_keypoints_mm,
-            keypoints_px: &px,
-            confidences: &s,
+        let parts = self.feature_parts()?;
+        render_free(&parts.input(model_keypoints_mm)).ok()
+    }
+
+    /// The Meta Pose-Full features (render-free, then render and mask consistency), when the
+    /// record has a render check.
+    pub fn full_features(&self, model_keypoints_mm: &[Vector3<f64>]) -> Option<Vec<f64>> {
+        let parts = self.feature_parts()?;
+        full_features(&parts.input(model_keypoints_mm), self.render.as_ref()?).ok()
+    }
+
+    /// Pose, intrinsics, keypoints (px) and confidences, when the record has a pose.
+    fn feature_parts(&self) -> Option<FeatureParts> {
+        Some(FeatureParts {
+            pose: self.pose()?,
+            intrinsics: Intrinsics::from_k(&self.k).ok()?,
+            keypoints_px: self
+                .keypoints
+                .iter()
+                .map(|p| Point2::new(p[0], p[1]))
+                .collect(),
+            confidences: self.keypoints.iter().map(|p| p[2]).collect(),
         })
-        .ok()
+    }
+}
+
+/// A record's pose, intrinsics and keypoints, owned, for the feature functions.
+struct FeatureParts {
+    pose: Pose,
+    intrinsics: Intrinsics,
+    keypoints_px: Vec<Point2<f64>>,
+    confidences: Vec<f64>,
+}
+
+impl FeatureParts {
+    fn input<'a>(&'a self, model_keypoints_mm: &'a [Vector3<f64>]) -> FeatureInput<'a> {
+        FeatureInput {
+            intrinsics: &self.intrinsics,
+            pose: &self.pose,
+            model_keypoints_mm,
+            keypoints_px: &self.keypoints_px,
+            confidences: &self.confidences,
+        }
     }
 }
 

@@ -10,7 +10,8 @@ use serde::Serialize;
 
 use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
 use super::records::Record;
-use crate::features::{feature_names, max_uncertainty};
+use crate::conformal::PoseSpread;
+use crate::features::{feature_names, full_feature_names, max_uncertainty};
 
 /// A failure-detection method of the report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,14 +20,30 @@ pub enum Method {
     MetaPose,
     /// Maximum keypoint uncertainty u* = max(1 − s) through the same detector protocol.
     MaxConfidence,
+    /// Conformal keypoint prediction: mean, variance and maximum rotation distance of poses
+    /// sampled from the conformal sets (`Record::conformal`).
+    Conformal,
+    /// Meta Pose-Full: render-free features plus render and mask consistency
+    /// (`Record::render`).
+    MetaPoseFull,
 }
 
 impl Method {
+    /// Every method, in the report's order (the paper's table rows).
+    pub const ALL: [Method; 4] = [
+        Method::MaxConfidence,
+        Method::Conformal,
+        Method::MetaPose,
+        Method::MetaPoseFull,
+    ];
+
     /// The name used in `report.json` and `records.jsonl`.
     pub fn name(&self) -> &'static str {
         match self {
             Method::MetaPose => "metapose",
             Method::MaxConfidence => "max-confidence",
+            Method::Conformal => "conformal",
+            Method::MetaPoseFull => "metapose-full",
         }
     }
 
@@ -35,6 +52,8 @@ impl Method {
         match self {
             Method::MetaPose => feature_names(k),
             Method::MaxConfidence => vec!["u_max".to_string()],
+            Method::Conformal => PoseSpread::NAMES.iter().map(|s| s.to_string()).collect(),
+            Method::MetaPoseFull => full_feature_names(k),
         }
     }
 
@@ -46,6 +65,8 @@ impl Method {
             Method::MaxConfidence => Some(vec![max_uncertainty(
                 &r.keypoints.iter().map(|k| k[2]).collect::<Vec<_>>(),
             )]),
+            Method::Conformal => r.conformal.map(|c| c.features().to_vec()),
+            Method::MetaPoseFull => r.full_features(model),
         }
     }
 }
@@ -76,6 +97,12 @@ pub struct Report {
     pub protocol: ProtocolInfo,
     /// One row per τ, method, label variant and object (`all`, `mean`, names).
     pub results: Vec<ReportRow>,
+    /// Conformal keypoint sets: calibration and coverage (when the baseline ran).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub conformal: Option<super::conformal::ConformalSummary>,
+    /// Per-image runtime of each method (when measured).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub runtime: Option<super::runtime::RuntimeTable>,
     /// Median stage timings, µs.
     pub timing_us: BTreeMap<String, f64>,
     /// Failure rate and detector AUROC per occlusion bin, per τ (the paper's occlusion table).
@@ -140,7 +167,7 @@ pub fn evaluate(
     }
     let mut results = Vec::new();
     for &tau in &settings.taus_deg {
-        for method in [Method::MetaPose, Method::MaxConfidence] {
+        for method in Method::ALL {
             for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
                 let mut samples: BTreeMap<String, ObjectSamples> = BTreeMap::new();
                 let mut owner: BTreeMap<String, Vec<usize>> = BTreeMap::new();
@@ -164,6 +191,10 @@ pub fn evaluate(
                     columns
                         .entry(name.clone())
                         .or_insert_with(|| method.columns(model.len()));
+                }
+                if samples.is_empty() {
+                    // The records carry nothing for this method (no calibration, no render).
+                    continue;
                 }
                 let names = |o: &str| columns.get(o).cloned().unwrap_or_default();
                 let out = reverse_kfold(&samples, &names, settings.folds, tau, method.name());
@@ -201,6 +232,8 @@ pub fn evaluate(
             seed: settings.seed,
         },
         results,
+        conformal: None,
+        runtime: None,
         timing_us,
         visibility: Vec::new(),
         accuracy: Vec::new(),

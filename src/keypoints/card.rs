@@ -66,6 +66,20 @@ pub struct OutputSpec {
     pub width: usize,
 }
 
+/// The optional visible-mask output (`train/export_mask.py`): one probability map per object,
+/// on the heatmap grid (same cell geometry).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct MaskOutputSpec {
+    /// ONNX output name.
+    pub name: String,
+    /// Channels: one per object, in `objects` order.
+    pub channels: usize,
+    /// Grid height (= the heatmaps').
+    pub height: usize,
+    /// Grid width (= the heatmaps').
+    pub width: usize,
+}
+
 /// The crop rule: side = `factor · max(w, h)` of the box, centred on it.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct CropSpec {
@@ -111,6 +125,9 @@ pub struct ModelCard {
     pub crop: CropSpec,
     /// Objects, with their channel ranges.
     pub objects: Vec<CardObject>,
+    /// The visible-mask output, when the model has one (Meta Pose-Full's observed mask).
+    #[serde(default)]
+    pub mask_output: Option<MaskOutputSpec>,
 }
 
 impl ModelCard {
@@ -153,6 +170,22 @@ impl ModelCard {
         }
         if !(self.crop.factor > 0.0) {
             return Err(format!("crop factor {} must be > 0", self.crop.factor));
+        }
+        if let Some(m) = &self.mask_output {
+            if m.channels != self.objects.len()
+                || m.height != self.output.height
+                || m.width != self.output.width
+            {
+                return Err(format!(
+                    "mask_output is {}x{}x{}, expected {}x{}x{} (one channel per object on the heatmap grid)",
+                    m.channels,
+                    m.height,
+                    m.width,
+                    self.objects.len(),
+                    self.output.height,
+                    self.output.width
+                ));
+            }
         }
         let mut used = vec![false; self.output.channels];
         for o in &self.objects {

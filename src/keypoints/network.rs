@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use nalgebra::Point2;
-use ort::session::Session;
+use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
 use ort::value::TensorRef;
 
 use super::card::{CardError, ModelCard};
@@ -55,6 +55,12 @@ pub enum NetworkError {
     /// A crop could not be taken.
     #[error(transparent)]
     Crop(#[from] CropError),
+    /// Masks were asked of a model without a mask output.
+    #[error("model {model} has no mask output (train one with train/train_mask.py and graft it with train/export_mask.py)")]
+    NoMaskOutput {
+        /// The model file.
+        model: String,
+    },
 }
 
 impl<T> From<ort::Error<T>> for NetworkError {
@@ -123,6 +129,9 @@ pub struct KeypointPrediction {
     pub keypoints_px: Vec<Point2<f64>>,
     /// Confidences s = heatmap peak values.
     pub confidences: Vec<f64>,
+    /// The object's visible-mask probabilities on the heatmap grid (M×M, row-major, cell
+    /// geometry as the heatmaps'), from [`KeypointNetwork::predict_with_masks`] only.
+    pub mask: Option<Vec<f32>>,
 }
 
 /// The loaded keypoint network.
@@ -130,6 +139,9 @@ pub struct KeypointNetwork {
     session: Session,
     card: ModelCard,
     input: Vec<f32>,
+    /// Output selections when the model has a mask output: heatmaps only (the mask head is then
+    /// not run), and heatmaps with masks.
+    selections: Option<[RunOptions<HasSelectedOutputs>; 2]>,
 }
 
 impl std::fmt::Debug for KeypointNetwork {
@@ -200,11 +212,46 @@ impl KeypointNetwork {
                 )))
             }
         }
+        let selections = match &card.mask_output {
+            None => None,
+            Some(m) => {
+                let out = session
+                    .outputs()
+                    .iter()
+                    .find(|o| o.name() == m.name)
+                    .ok_or_else(|| mismatch(format!("no mask output named {:?}", m.name)))?;
+                let expect = [m.channels as i64, m.height as i64, m.width as i64];
+                match out.dtype().tensor_shape() {
+                    Some(s) if s.len() == 4 && s[1..] == expect => {}
+                    other => {
+                        return Err(mismatch(format!(
+                            "mask output shape {other:?}, card says [N, {}, {}, {}]",
+                            m.channels, m.height, m.width
+                        )))
+                    }
+                }
+                let heatmaps = OutputSelector::no_default().with(card.output.name.as_str());
+                Some([
+                    RunOptions::new()?.with_outputs(heatmaps),
+                    RunOptions::new()?.with_outputs(
+                        OutputSelector::no_default()
+                            .with(card.output.name.as_str())
+                            .with(m.name.as_str()),
+                    ),
+                ])
+            }
+        };
         Ok(Self {
             session,
             card,
             input: Vec::new(),
+            selections,
         })
+    }
+
+    /// True when the model has a visible-mask output ([`KeypointNetwork::predict_with_masks`]).
+    pub fn has_masks(&self) -> bool {
+        self.selections.is_some()
     }
 
     /// The model card.
@@ -239,7 +286,15 @@ impl KeypointNetwork {
     /// # Errors
     /// [`NetworkError::Ort`] when onnxruntime fails.
     pub fn run_raw(&mut self, input: &[f32], batch: usize) -> Result<Vec<f32>, NetworkError> {
-        run_batch(&mut self.session, &self.card, input, batch, <[f32]>::to_vec)
+        let options = self.selections.as_ref().map(|s| &s[0]);
+        run_batch(
+            &mut self.session,
+            &self.card,
+            input,
+            batch,
+            options,
+            |h, _| h.to_vec(),
+        )
     }
 
     /// Predicts the keypoints of every requested crop of one image in one batched run.
@@ -252,6 +307,34 @@ impl KeypointNetwork {
         &mut self,
         image: &RgbView<'_>,
         requests: &[CropRequest],
+    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
+        self.predict_impl(image, requests, false)
+    }
+
+    /// As [`KeypointNetwork::predict`], with each crop's visible-mask probabilities
+    /// ([`KeypointPrediction::mask`]).
+    ///
+    /// # Errors
+    /// As [`KeypointNetwork::predict`], and [`NetworkError::NoMaskOutput`] when the model has
+    /// no mask output.
+    pub fn predict_with_masks(
+        &mut self,
+        image: &RgbView<'_>,
+        requests: &[CropRequest],
+    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
+        if !self.has_masks() {
+            return Err(NetworkError::NoMaskOutput {
+                model: self.card.model.clone(),
+            });
+        }
+        self.predict_impl(image, requests, true)
+    }
+
+    fn predict_impl(
+        &mut self,
+        image: &RgbView<'_>,
+        requests: &[CropRequest],
+        masks: bool,
     ) -> Result<Vec<KeypointPrediction>, NetworkError> {
         image.check()?;
         if requests.is_empty() {
@@ -290,12 +373,14 @@ impl KeypointNetwork {
         let cell = m_h * m_w;
         let objects = &self.card.objects;
         let mut preds = Vec::with_capacity(requests.len());
+        let options = self.selections.as_ref().map(|s| &s[usize::from(masks)]);
         let result = run_batch(
             &mut self.session,
             &self.card,
             &input,
             requests.len(),
-            |data| {
+            options,
+            |data, mask_data| {
                 for (b, (r, win)) in requests.iter().zip(&windows).enumerate() {
                     let obj = &objects[r.object];
                     let mut kps = Vec::with_capacity(obj.channel_count);
@@ -307,10 +392,15 @@ impl KeypointNetwork {
                         kps.push(win.grid_to_image(peak.position, m_w));
                         conf.push(f64::from(peak.value));
                     }
+                    let mask = mask_data.map(|m| {
+                        let off = (b * objects.len() + r.object) * cell;
+                        m[off..off + cell].to_vec()
+                    });
                     preds.push(KeypointPrediction {
                         window: *win,
                         keypoints_px: kps,
                         confidences: conf,
+                        mask,
                     });
                 }
             },
@@ -320,17 +410,32 @@ impl KeypointNetwork {
     }
 }
 
-/// One onnxruntime run over a prepared batch; `read` sees the heatmaps (N×C×M×M) in place.
+/// One onnxruntime run over a prepared batch, with the outputs `options` selects (all when
+/// `None`); `read` sees the heatmaps (N×C×M×M) and, when run, the masks (N×objects×M×M) in
+/// place.
 fn run_batch<R>(
     session: &mut Session,
     card: &ModelCard,
     input: &[f32],
     batch: usize,
-    read: impl FnOnce(&[f32]) -> R,
+    options: Option<&RunOptions<HasSelectedOutputs>>,
+    read: impl FnOnce(&[f32], Option<&[f32]>) -> R,
 ) -> Result<R, NetworkError> {
     let (h, w) = (card.input.height, card.input.width);
     let tensor = TensorRef::from_array_view(([batch, 3, h, w], input))?;
-    let outputs = session.run(ort::inputs![card.input.name.as_str() => tensor])?;
+    let inputs = ort::inputs![card.input.name.as_str() => tensor];
+    let outputs = match options {
+        Some(o) => session.run_with_options(inputs, o)?,
+        None => session.run(inputs)?,
+    };
     let (_, data) = outputs[card.output.name.as_str()].try_extract_tensor::<f32>()?;
-    Ok(read(data))
+    let masks = match card
+        .mask_output
+        .as_ref()
+        .and_then(|m| outputs.get(m.name.as_str()))
+    {
+        Some(v) => Some(v.try_extract_tensor::<f32>()?.1),
+        None => None,
+    };
+    Ok(read(data, masks))
 }

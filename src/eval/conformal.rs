@@ -1,0 +1,232 @@
+//! The conformal keypoint baseline over records: calibration on a held-apart split, coverage on
+//! the evaluated one, and each record's pose-spread features (`Record::conformal`), which the
+//! protocol then treats like any other method's features.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Point2, Vector3};
+use serde::Serialize;
+
+use super::records::Record;
+use crate::camera::Intrinsics;
+use crate::conformal::{
+    nonconformity, pose_spread, ConformalError, KeypointCalibration, Sampling, SpreadInput,
+};
+use crate::geometry::Pose;
+
+/// Each keypoint of a record with its true image position under the ground-truth pose:
+/// `(predicted px, confidence, true px)`. Keypoints whose truth lies behind the camera, and
+/// records with a malformed K, give nothing.
+pub fn keypoint_truths(
+    r: &Record,
+    model_keypoints_mm: &[Vector3<f64>],
+) -> Vec<(Point2<f64>, f64, Point2<f64>)> {
+    let Ok(k) = Intrinsics::from_k(&r.k) else {
+        return Vec::new();
+    };
+    if r.keypoints.len() != model_keypoints_mm.len() {
+        return Vec::new();
+    }
+    let gt = Pose::from_row_major(&r.r_gt, &r.t_gt);
+    r.keypoints
+        .iter()
+        .zip(model_keypoints_mm)
+        .filter_map(|(p, x)| {
+            let truth = k.project(&gt.transform(x))?;
+            Some((Point2::new(p[0], p[1]), p[2], truth))
+        })
+        .collect()
+}
+
+/// Per-object split-conformal calibrations from the records of a calibration split (every
+/// record with keypoints counts, scored or not: the sets do not depend on the pose).
+///
+/// # Errors
+/// [`ConformalError`] naming nothing for α outside (0, 1); an object with too few calibration
+/// keypoints is left out (and logged), so it gets no conformal features.
+pub fn calibrate(
+    calibration: &[Record],
+    model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    alpha: f64,
+) -> Result<BTreeMap<u32, KeypointCalibration>, ConformalError> {
+    let mut scores: BTreeMap<u32, Vec<f64>> = BTreeMap::new();
+    for r in calibration {
+        let Some((_, model)) = model_keypoints.get(&r.obj_id) else {
+            continue;
+        };
+        scores.entry(r.obj_id).or_default().extend(
+            keypoint_truths(r, model)
+                .into_iter()
+                .map(|(p, s, t)| nonconformity(p, s, t)),
+        );
+    }
+    let mut out = BTreeMap::new();
+    for (obj_id, s) in scores {
+        match KeypointCalibration::fit(&s, alpha) {
+            Ok(c) => {
+                out.insert(obj_id, c);
+            }
+            Err(e @ ConformalError::BadAlpha { .. }) => return Err(e),
+            Err(e) => tracing::warn!(obj_id, error = %e, "no conformal calibration"),
+        }
+    }
+    Ok(out)
+}
+
+/// Coverage of one object's prediction sets on the evaluated split.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ObjectCoverage {
+    /// Object name.
+    pub object: String,
+    /// The conformal quantile q, px.
+    pub quantile_px: f64,
+    /// Calibration keypoints.
+    pub calibration_keypoints: usize,
+    /// Evaluated keypoints.
+    pub test_keypoints: usize,
+    /// Share of evaluated keypoints whose true position lies in its set.
+    pub coverage: f64,
+}
+
+/// The conformal block of `report.json`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConformalSummary {
+    /// Miscoverage α (target coverage 1 − α).
+    pub alpha: f64,
+    /// Where the calibration came from (dataset and split).
+    pub calibration: String,
+    /// Poses sampled per detection.
+    pub poses: usize,
+    /// Coverage over every evaluated keypoint of every calibrated object.
+    pub coverage: f64,
+    /// Evaluated keypoints.
+    pub test_keypoints: usize,
+    /// Per object.
+    pub objects: Vec<ObjectCoverage>,
+}
+
+/// A stable per-detection seed, so that each detection's draws are independent of the others
+/// and of the order records come in.
+fn record_seed(r: &Record, base: u64) -> u64 {
+    let mut h = base ^ 0x9e37_79b9_7f4a_7c15;
+    for v in [
+        u64::from(r.scene_id),
+        u64::from(r.im_id),
+        u64::from(r.obj_id),
+        r.inst as u64,
+    ] {
+        h = (h ^ v).wrapping_mul(0x0100_0000_01b3).rotate_left(17);
+    }
+    h
+}
+
+/// Fills `Record::conformal` of every record with a pose (its keypoints' sets sampled, PnP on
+/// each draw) and measures the sets' coverage on `records`.
+pub fn annotate(
+    records: &mut [Record],
+    model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    calibrations: &BTreeMap<u32, KeypointCalibration>,
+    sampling: &Sampling,
+    calibration_name: &str,
+) -> ConformalSummary {
+    let mut counts: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    for r in records.iter_mut() {
+        let (Some((_, model)), Some(cal)) =
+            (model_keypoints.get(&r.obj_id), calibrations.get(&r.obj_id))
+        else {
+            continue;
+        };
+        let truths = keypoint_truths(r, model);
+        let c = counts.entry(r.obj_id).or_default();
+        c.0 += truths
+            .iter()
+            .filter(|(p, s, t)| cal.covers(*p, *s, *t))
+            .count();
+        c.1 += truths.len();
+        let (Some(pose), Ok(k)) = (r.pose(), Intrinsics::from_k(&r.k)) else {
+            continue;
+        };
+        if r.keypoints.len() != model.len() {
+            continue;
+        }
+        let px: Vec<Point2<f64>> = r
+            .keypoints
+            .iter()
+            .map(|p| Point2::new(p[0], p[1]))
+            .collect();
+        let s: Vec<f64> = r.keypoints.iter().map(|p| p[2]).collect();
+        let t0 = std::time::Instant::now();
+        let spread = pose_spread(
+            &SpreadInput {
+                intrinsics: &k,
+                model_keypoints_mm: model,
+                keypoints_px: &px,
+                confidences: &s,
+                pose: &pose,
+            },
+            cal,
+            &Sampling {
+                seed: record_seed(r, sampling.seed),
+                ..*sampling
+            },
+        );
+        r.timing_us
+            .insert("conformal".into(), t0.elapsed().as_secs_f64() * 1e6);
+        r.conformal = Some(spread);
+    }
+    let objects: Vec<ObjectCoverage> = counts
+        .iter()
+        .map(|(id, &(covered, n))| ObjectCoverage {
+            object: model_keypoints[id].0.clone(),
+            quantile_px: calibrations[id].quantile_px,
+            calibration_keypoints: calibrations[id].scores,
+            test_keypoints: n,
+            coverage: covered as f64 / n.max(1) as f64,
+        })
+        .collect();
+    let covered: usize = counts.values().map(|c| c.0).sum();
+    let total: usize = counts.values().map(|c| c.1).sum();
+    ConformalSummary {
+        alpha: calibrations.values().next().map_or(f64::NAN, |c| c.alpha),
+        calibration: calibration_name.to_string(),
+        poses: sampling.poses,
+        coverage: covered as f64 / total.max(1) as f64,
+        test_keypoints: total,
+        objects,
+    }
+}
+
+/// The coverage table of `report.md`.
+pub fn conformal_markdown(s: &ConformalSummary) -> String {
+    use std::fmt::Write as _;
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "## Conformal keypoint sets (α = {}, calibrated on {}, {} poses per detection)\n",
+        s.alpha, s.calibration, s.poses
+    );
+    let _ = writeln!(
+        md,
+        "Coverage on this split: **{:.2} %** of {} keypoints (target {:.0} %).\n",
+        100.0 * s.coverage,
+        s.test_keypoints,
+        100.0 * (1.0 - s.alpha)
+    );
+    let _ = writeln!(
+        md,
+        "| object | q (px) | calibration keypoints | keypoints | coverage |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for o in &s.objects {
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {} | {} | {:.2} % |",
+            o.object,
+            o.quantile_px,
+            o.calibration_keypoints,
+            o.test_keypoints,
+            100.0 * o.coverage
+        );
+    }
+    md
+}
