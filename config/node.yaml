@@ -28,6 +28,11 @@ metapose:
     threads: 2
     # Publish ~/overlay/compressed (JPEG: box in verdict colour, keypoints, pose axes).
     overlay: false
+    # Meta Pose-Full: also render each object at its pose (meshes: obj_<id:06>.ply), run the
+    # network on the render and compare masks. Needs Full detectors, e.g.
+    # detectors: config/detectors-full (metapose train-detectors --method metapose-full).
+    full: false
+    meshes: models
     # Least time between two ~/reestimate requests for one object, s of image stamp.
     reestimate_cooldown_s: 1.0
     # Period of /diagnostics, s.

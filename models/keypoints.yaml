@@ -1,8 +1,8 @@
-# Model card of keypoints.onnx (written by train/export.py; do not edit by hand).
+# Model card of keypoints.onnx (written by train/export.py; mask_output by train/export_mask.py; do not edit by hand).
 # Objects' keypoints are listed in channel order: channel = channel_start + k.
 format: metapose-keypoint-card/1
 model: keypoints.onnx
-onnx_sha256: 51aed4bb7135b9751af864b8b956aed7b6022b47abaf7f6feb029c26829834c7
+onnx_sha256: 07001b5bc3a03dab9771e6ef72ea0f66c2ea9d9df6d2c2de21868b97a676d89f
 architecture: 'stacked hourglass lite: 1 stack(s), 128 channels, light stem, bottleneck residuals, depth-3 hourglass at 32x32;
   740620 parameters; the ONNX graph outputs the last stack'
 input:
@@ -253,3 +253,28 @@ versions:
   opset: 17
   exporter: torch.onnx.export(dynamo=False)
 date: '2026-12-14T06:03:18Z'
+mask_output:
+  name: masks
+  layout: NCHW
+  dtype: float32
+  channels: 8
+  height: 32
+  width: 32
+  meaning: probability that the heatmap cell shows the object (its visible part), one channel per object in `objects` order;
+    cell geometry as heatmap_cell_to_image
+  head: 2 x (3x3 conv 128->64, ReLU), 1x1 conv -> 8, sigmoid, on the input of the heatmap head (frozen keypoint network)
+  training:
+    data: '/tmp/testbed (train), 6555 instances; validation: scenes [56, 57, 58, 59] (400 instances)'
+    target: BOP mask_visib resampled onto the crop's heatmap grid (visible share of each cell)
+    loss: binary cross-entropy on the crop's object's channel
+    steps: 1200
+    batch: 32
+    lr: 0.003
+    seed: 0
+    val:
+      bce: 0.13304818391799927
+      iou: 0.8415300993093302
+  check:
+    heatmaps_max_abs_diff_vs_shipped: 0.0
+    masks_max_abs_diff_vs_torch: 1.7881393432617188e-07
+  date: '2026-12-15T08:00:13Z'

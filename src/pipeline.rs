@@ -10,6 +10,8 @@ use nalgebra::{Point2, Vector3};
 
 use crate::camera::Camera;
 use crate::detector::{DetectorError, DetectorFile};
+#[cfg(feature = "render")]
+use crate::features::full_features;
 use crate::features::{render_free_into, FeatureInput, RenderCheck};
 use crate::geometry::Pose;
 use crate::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
@@ -402,13 +404,33 @@ impl Pipeline {
                 };
                 match checker.check(&mut self.network, &input) {
                     Ok((check, t)) => {
-                        r.render = Some(check);
                         r.timings.render_us = t.render_us;
                         r.timings.render_keypoints_us = t.network_us;
                         r.timings.mask_us = t.mask_us;
+                        // Meta Pose-Full's detectors read the full feature row.
+                        let full = full_features(
+                            &FeatureInput {
+                                intrinsics: &intrinsics,
+                                pose: &sol.pose,
+                                model_keypoints_mm: model,
+                                keypoints_px: &undistorted,
+                                confidences: &pred.confidences,
+                            },
+                            &check,
+                        );
+                        r.render = Some(check);
+                        match full {
+                            Ok(f) => self.features = f,
+                            Err(e) => {
+                                r.status = Status::FeatureFailed(format!("full features: {e}"));
+                                continue;
+                            }
+                        }
                     }
                     Err(e) => {
-                        tracing::warn!(object = %obj.name, error = %e, "render check failed; render-free result kept");
+                        tracing::warn!(object = %obj.name, error = %e, "render check failed");
+                        r.status = Status::FeatureFailed(format!("render check: {e}"));
+                        continue;
                     }
                 }
             }

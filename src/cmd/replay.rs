@@ -11,6 +11,7 @@ use metapose::eval::report::ProtocolSettings;
 use metapose::eval::runtime::runtime_table;
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig};
+use metapose::render_check::RenderChecker;
 use metapose::replay::{replay, ReplayOptions};
 use metapose::ros::convert::GatePolicy;
 
@@ -79,6 +80,13 @@ pub struct Args {
     /// `gate_policy`).
     #[arg(long, default_value = "accepted_only")]
     gate_policy: GatePolicy,
+    /// Run Meta Pose-Full (the node's `full`): render at the pose, network on the render, mask
+    /// consistency; point `--detectors` at detectors trained with `--method metapose-full`.
+    #[arg(long)]
+    full: bool,
+    /// Folder of the objects' meshes `obj_<id:06>.ply` (the node's `meshes`).
+    #[arg(long, default_value = "models")]
+    meshes: PathBuf,
 }
 
 /// Runs the replay.
@@ -92,6 +100,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             ..Default::default()
         },
     );
+    if args.full {
+        let checker = RenderChecker::new(&args.meshes, &card, 640, 480)
+            .context("--full needs a renderer (launch-free-scripts/env-render.sh)")?;
+        pipeline.enable_full(checker)?;
+    }
     if args.detectors.is_dir() {
         let n = pipeline.load_detectors(&args.detectors)?;
         tracing::info!(detectors = n, dir = %args.detectors.display(), "failure detectors loaded");

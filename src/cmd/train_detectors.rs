@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use metapose::detector::{Detector, DetectorFile, TrainingInfo};
 use metapose::eval::records::read_records;
-use metapose::features::feature_names;
+use metapose::eval::report::Method;
 use metapose::keypoints::ModelCard;
 
 /// Arguments of `metapose train-detectors`.
@@ -29,10 +29,22 @@ pub struct Args {
     /// Label with the symmetry-aware rotation error.
     #[arg(long)]
     symmetry_aware: bool,
+    /// Features the detectors read: `metapose` (render-free, the default) or `metapose-full`
+    /// (render and mask consistency too: the records must come from `metapose eval --full`;
+    /// the node loads these with `full: true`).
+    #[arg(long, default_value = "metapose")]
+    method: String,
 }
 
 /// Trains and writes the detectors.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let method = match Method::from_name(&args.method) {
+        Some(m @ (Method::MetaPose | Method::MetaPoseFull)) => m,
+        _ => anyhow::bail!(
+            "--method {:?}: the node runs detectors of `metapose` or `metapose-full`",
+            args.method
+        ),
+    };
     let card = ModelCard::load(&args.model)?;
     let records = read_records(&args.records)?;
     std::fs::create_dir_all(&args.out)
@@ -55,7 +67,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 } else {
                     r.rot_err_deg
                 }?;
-                Some((r.features(&model)?, err))
+                Some((method.row(r, &model)?, err))
             })
             .collect();
         let mut file = DetectorFile {
@@ -76,7 +88,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 samples: y.len(),
                 failures: y.iter().filter(|&&l| l).count(),
             };
-            match Detector::train(&obj.name, tau, feature_names(model.len()), &x, &y, info) {
+            match Detector::train(&obj.name, tau, method.columns(model.len()), &x, &y, info) {
                 Ok(d) => file.detectors.push(d),
                 Err(e) => {
                     tracing::warn!(object = obj.name, tau, error = %e, "detector not trained")

@@ -37,6 +37,11 @@ impl Method {
         Method::MetaPoseFull,
     ];
 
+    /// The method of a name ([`Method::name`]).
+    pub fn from_name(name: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.name() == name)
+    }
+
     /// The name used in `report.json` and `records.jsonl`.
     pub fn name(&self) -> &'static str {
         match self {

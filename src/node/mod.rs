@@ -166,6 +166,11 @@ pub fn load_pipeline(p: &NodeParams) -> anyhow::Result<Pipeline> {
             anyhow::bail!("parameter thresholds.{object}: the model card has no such object");
         }
     }
+    if p.full {
+        let checker = render_checker(p, pipeline.network().card())?;
+        pipeline.enable_full(checker)?;
+        tracing::info!(meshes = %p.meshes.display(), "Meta Pose-Full: render and mask consistency on");
+    }
     if p.detectors.is_dir() {
         let n = pipeline.load_detectors(&p.detectors)?;
         tracing::info!(detectors = n, dir = %p.detectors.display(), "failure detectors loaded");
@@ -173,6 +178,18 @@ pub fn load_pipeline(p: &NodeParams) -> anyhow::Result<Pipeline> {
         tracing::warn!(dir = %p.detectors.display(), "no detectors: every object is unscored (no_detector)");
     }
     Ok(pipeline)
+}
+
+/// The renderer with the card's meshes from the `meshes` parameter.
+fn render_checker(
+    p: &NodeParams,
+    card: &crate::keypoints::ModelCard,
+) -> anyhow::Result<crate::render_check::RenderChecker> {
+    crate::render_check::RenderChecker::new(&p.meshes, card, 640, 480).map_err(|e| {
+        anyhow::anyhow!(
+            "parameter full: {e} (a renderer needs a GPU or lavapipe: launch-free-scripts/env-render.sh)"
+        )
+    })
 }
 
 /// Runs the node until SIGINT or SIGTERM; returns what it did.

@@ -154,6 +154,12 @@ pub struct NodeParams {
     pub threads: usize,
     /// Publish `~/overlay/compressed` (`overlay`).
     pub overlay: bool,
+    /// Run Meta Pose-Full: render at the pose, network on the render, mask consistency
+    /// (`full`; needs a model with a mask output, detectors trained with
+    /// `train-detectors --method metapose-full` and a renderer).
+    pub full: bool,
+    /// Folder of the objects' BOP meshes `obj_<id:06>.ply`, mm (`meshes`; for `full`).
+    pub meshes: PathBuf,
     /// Least time between two re-estimation requests for one object, s, by image stamp
     /// (`reestimate_cooldown_s`; 0 = every failure).
     pub reestimate_cooldown_s: f64,
@@ -188,6 +194,8 @@ impl Default for NodeParams {
             output_depth: 100,
             threads: 2,
             overlay: false,
+            full: false,
+            meshes: "models".into(),
             reestimate_cooldown_s: 1.0,
             diagnostics_period_s: 1.0,
             loopback_only: false,
@@ -280,6 +288,8 @@ impl NodeParams {
             "output_depth" => self.output_depth = count(name, v)?,
             "threads" => self.threads = count(name, v)?,
             "overlay" => self.overlay = boolean(name, v)?,
+            "full" => self.full = boolean(name, v)?,
+            "meshes" => self.meshes = text(name, v)?.into(),
             "reestimate_cooldown_s" => self.reestimate_cooldown_s = non_negative(name, v)?,
             "diagnostics_period_s" => {
                 self.diagnostics_period_s = non_negative(name, v)?.max(0.05);
