@@ -184,7 +184,7 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
     assert_eq!(summary["problems"], json!({}), "{summary}");
     let got: Value = serde_json::from_str(&std::fs::read_to_string(&out_json).unwrap()).unwrap();
 
-    let replayed = replay_demo(&dir);
+    let replayed = replay_demo(&dir, &[]);
     let expected: BTreeMap<u64, PoseFailureArray> =
         messages::<PoseFailureArray>(&replayed, "/metapose/pose_failures")
             .into_iter()

@@ -106,14 +106,34 @@ fn by_stamp<T>(items: Vec<T>, header: impl Fn(&T) -> &Header) -> BTreeMap<u64, V
 
 #[test]
 fn node_fed_by_bag_play_answers_like_replay() {
-    let dir = tmp("node-e2e");
+    node_answers_like_replay("node-e2e", &[], &[], "0.5");
+}
+
+/// Meta Pose-Full (render + network on the render + masks) in the node gives what
+/// `replay --full` gives.
+#[test]
+fn node_with_full_answers_like_replay_full() {
+    node_answers_like_replay(
+        "node-full",
+        &["-p", "full:=true", "-p", "detectors:=config/detectors-full"],
+        &["--full", "--detectors", "config/detectors-full"],
+        // Five renders per frame on a 2-core CI machine beside the other tests: slower input,
+        // so that the newest-frame-wins mailbox drops nothing.
+        "0.25",
+    );
+}
+
+fn node_answers_like_replay(name: &str, node_params: &[&str], replay_args: &[&str], rate: &str) {
+    let dir = tmp(name);
     let demo = common::repo().join("bags/demo.mcap");
-    let (summary, recorded) = drive(&dir, &demo, &["-p", "image_transport:=compressed"], "0.5");
+    let mut params = vec!["-p", "image_transport:=compressed"];
+    params.extend_from_slice(node_params);
+    let (summary, recorded) = drive(&dir, &demo, &params, rate);
     assert_eq!(summary["received"]["image"], 100, "{summary}");
     assert_eq!(summary["frames_scored"], 100, "{summary}");
     assert_eq!(summary["problems"], serde_json::json!({}), "{summary}");
 
-    let replayed = replay_demo(&dir);
+    let replayed = replay_demo(&dir, replay_args);
 
     let topic = |t: &str| format!("/metapose/{t}");
     let live = by_stamp(

@@ -128,12 +128,13 @@ pub fn last_json(stdout: &str) -> serde_json::Value {
 
 /// `metapose replay bags/demo.mcap` (no overlays) into `dir/replayed.mcap`, the reference the
 /// live node is compared with.
-pub fn replay_demo(dir: &Path) -> PathBuf {
+pub fn replay_demo(dir: &Path, extra: &[&str]) -> PathBuf {
     let replayed = dir.join("replayed.mcap");
     let out = Command::new(env!("CARGO_BIN_EXE_metapose"))
         .args(["replay", "bags/demo.mcap", "--out"])
         .arg(&replayed)
         .arg("--no-overlays")
+        .args(extra)
         .current_dir(super::repo())
         .output()
         .unwrap();
