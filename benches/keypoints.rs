@@ -4,6 +4,7 @@
 //! `cargo bench --bench keypoints` loads `models/keypoints.yaml` (or `$METAPOSE_CARD`), times `KeypointNetwork::predict`
 //! on a 640×480 image with 1 and 8 boxes (median of 30 runs), then asks the Python peer
 //! (`tests/interop/onnx_peer.py bench`) for onnxruntime's median at the same batch sizes.
+//! With a mask output it also times `predict_with_masks` (the mask head on top).
 
 use std::io::Write;
 use std::path::Path;
@@ -79,5 +80,20 @@ fn main() {
             py / batch as f64,
             rust / py
         );
+        if net.has_masks() {
+            // Meta Pose-Full also runs the mask head; the plain path does not pay for it.
+            let mut times = Vec::new();
+            for _ in 0..30 {
+                let t0 = Instant::now();
+                std::hint::black_box(net.predict_with_masks(&image, &requests).expect("predict"));
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            let with = median(times);
+            println!(
+                "batch {batch}: Rust with the mask head {:.2} ms/crop ({with:.2} ms/run; {:.3} x heatmaps only)",
+                with / batch as f64,
+                with / rust
+            );
+        }
     }
 }

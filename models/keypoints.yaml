@@ -2,7 +2,7 @@
 # Objects' keypoints are listed in channel order: channel = channel_start + k.
 format: metapose-keypoint-card/1
 model: keypoints.onnx
-onnx_sha256: 07001b5bc3a03dab9771e6ef72ea0f66c2ea9d9df6d2c2de21868b97a676d89f
+onnx_sha256: 04a58716f2bf41045ea2cfe9d7ade90938e5d1d8cae71e4f9f84e31b0f6a0517
 architecture: 'stacked hourglass lite: 1 stack(s), 128 channels, light stem, bottleneck residuals, depth-3 hourglass at 32x32;
   740620 parameters; the ONNX graph outputs the last stack'
 input:
@@ -254,6 +254,10 @@ versions:
   exporter: torch.onnx.export(dynamo=False)
 date: '2026-12-14T06:03:18Z'
 mask_output:
+  model: mask_head.onnx
+  model_sha256: 8fb04c893f469fe7476319ae931bb67fb883224c1cddb73acd8765b2741915b1
+  features: /net/feats.0/feats.0.3/Relu_output_0
+  features_input: features
   name: masks
   layout: NCHW
   dtype: float32
@@ -262,7 +266,8 @@ mask_output:
   width: 32
   meaning: probability that the heatmap cell shows the object (its visible part), one channel per object in `objects` order;
     cell geometry as heatmap_cell_to_image
-  head: 2 x (3x3 conv 128->64, ReLU), 1x1 conv -> 8, sigmoid, on the input of the heatmap head (frozen keypoint network)
+  head: 2 x (3x3 conv 128->64, ReLU), 1x1 conv -> 8, sigmoid, on the keypoint graph's output `features` (the input of its
+    heatmap head; frozen keypoint network)
   training:
     data: '/tmp/testbed (train), 6555 instances; validation: scenes [56, 57, 58, 59] (400 instances)'
     target: BOP mask_visib resampled onto the crop's heatmap grid (visible share of each cell)
@@ -277,4 +282,4 @@ mask_output:
   check:
     heatmaps_max_abs_diff_vs_shipped: 0.0
     masks_max_abs_diff_vs_torch: 1.7881393432617188e-07
-  date: '2026-12-15T08:00:13Z'
+  date: '2026-12-15T08:12:06Z'

@@ -319,7 +319,16 @@ impl Pipeline {
         } else {
             self.network.predict(&frame.image, &requests)?
         };
-        let share_us = t0.elapsed().as_secs_f64() * 1e6 / requests.len().max(1) as f64;
+        // The mask head (Full only) is booked under mask consistency, not the network.
+        let head_us = if self.full_enabled() {
+            self.network.last_mask_head_us()
+        } else {
+            0.0
+        };
+        let n = requests.len().max(1) as f64;
+        let share_us = (t0.elapsed().as_secs_f64() * 1e6 - head_us) / n;
+        #[cfg(feature = "render")]
+        let head_share_us = head_us / n;
         let intrinsics = frame.camera.intrinsics;
         for ((req, pred), &i) in requests.iter().zip(preds).zip(&owners) {
             let r = &mut results[i];
@@ -406,7 +415,7 @@ impl Pipeline {
                     Ok((check, t)) => {
                         r.timings.render_us = t.render_us;
                         r.timings.render_keypoints_us = t.network_us;
-                        r.timings.mask_us = t.mask_us;
+                        r.timings.mask_us = t.mask_us + head_share_us;
                         // Meta Pose-Full's detectors read the full feature row.
                         let full = full_features(
                             &FeatureInput {

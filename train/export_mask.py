@@ -1,10 +1,13 @@
-"""Graft a trained mask head (train/train_mask.py) onto the shipped keypoint graph as a second
-output `masks` (N x objects x M x M, probability that the cell shows the object, visible part),
-check it against PyTorch, and record it in the model card. The heatmap path of the graph is not
-touched, so `heatmaps` stay bit-identical.
+"""Ship a trained mask head (train/train_mask.py) beside the keypoint graph: the keypoint graph
+gets the features its heatmap head reads as an extra output (no extra computation: the tensor
+exists anyway), and the head becomes its own small model `mask_head.onnx` (features -> `masks`,
+N x objects x M x M, probability that the cell shows the object, visible part). onnxruntime does
+not prune unrequested outputs, so grafting the head into the keypoint graph would make every
+plain (render-free) run pay for it; as a separate model it runs only for Meta Pose-Full.
+Checks: heatmaps bit-identical to the shipped graph's, masks equal to PyTorch's.
 
   python train/export_mask.py --head train/runs/mask1/mask_head.pt \
-      --onnx models/keypoints.onnx --card models/keypoints.yaml
+      --onnx models/keypoints.onnx --card models/keypoints.yaml [--head-onnx models/mask_head.onnx]
 """
 
 from __future__ import annotations
@@ -36,12 +39,29 @@ class Head(torch.nn.Module):
         return torch.sigmoid(self.head(f))
 
 
+def strip_mask_parts(model, feat):
+    """The keypoint graph without an earlier graft (nodes and weights under mask_head/, output
+    masks) and without a features output."""
+    keep = [n for n in model.graph.node if not n.name.startswith("mask_head/")]
+    del model.graph.node[:]
+    model.graph.node.extend(keep)
+    keep_init = [i for i in model.graph.initializer if not i.name.startswith("mask_head/")]
+    del model.graph.initializer[:]
+    model.graph.initializer.extend(keep_init)
+    outs = [o for o in model.graph.output if o.name not in ("masks", feat)]
+    del model.graph.output[:]
+    model.graph.output.extend(outs)
+    return model
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--head", required=True)
     ap.add_argument("--onnx", default="models/keypoints.onnx")
     ap.add_argument("--card", default="models/keypoints.yaml")
+    ap.add_argument("--head-onnx", default="", help="default: mask_head.onnx beside --onnx")
     args = ap.parse_args(argv)
+    head_path = args.head_onnx or os.path.join(os.path.dirname(os.path.abspath(args.onnx)), "mask_head.onnx")
     ck = torch.load(args.head, weights_only=False, map_location="cpu")
     card = yaml.safe_load(open(args.card))
     ids = [o["id"] for o in card["objects"]]
@@ -49,65 +69,36 @@ def main(argv=None):
     head = MaskHead(len(ids), ch=ck["channels"])
     head.load_state_dict(ck["head"])
     head.eval()
-
-    base = onnx.load(args.onnx)
-    if any(o.name == "masks" for o in base.graph.output):
-        # Already grafted: drop the old head first (its nodes all live under mask_head/).
-        keep = [n for n in base.graph.node if not n.name.startswith("mask_head/")]
-        del base.graph.node[:]
-        base.graph.node.extend(keep)
-        keep_init = [i for i in base.graph.initializer if not i.name.startswith("mask_head/")]
-        del base.graph.initializer[:]
-        base.graph.initializer.extend(keep_init)
-        outs = [o for o in base.graph.output if o.name != "masks"]
-        del base.graph.output[:]
-        base.graph.output.extend(outs)
-    feat = feature_output(base)
-    assert feat == ck["feature"], (feat, ck["feature"])
     M = card["output"]["height"]
-    tmp = args.onnx + ".head.onnx"
-    torch.onnx.export(Head(head), (torch.randn(2, ck["channels"], M, M),), tmp, dynamo=False, opset_version=17,
-                      input_names=["features"], output_names=["masks"],
-                      dynamic_axes={"features": {0: "batch"}, "masks": {0: "batch"}}, do_constant_folding=True)
-    h = onnx.load(tmp)
-    os.remove(tmp)
-    rename = {"features": feat}
-    for i in h.graph.initializer:
-        rename[i.name] = "mask_head/" + i.name
-    for n in h.graph.node:
-        for v in list(n.output):
-            if v != "masks":
-                rename.setdefault(v, "mask_head/" + v)
-    for i in h.graph.initializer:
-        i.name = rename[i.name]
-    for k, n in enumerate(h.graph.node):
-        n.name = f"mask_head/{n.name or n.op_type + str(k)}"
-        for j, v in enumerate(n.input):
-            n.input[j] = rename.get(v, v)
-        for j, v in enumerate(n.output):
-            n.output[j] = rename.get(v, v)
-    base.graph.node.extend(h.graph.node)
-    base.graph.initializer.extend(h.graph.initializer)
-    base.graph.output.extend([o for o in h.graph.output if o.name == "masks"])
+    F = ck["channels"]
+
+    shipped = onnx.load(args.onnx)
+    feat = feature_output(shipped)
+    assert feat == ck["feature"], (feat, ck["feature"])
+    base = strip_mask_parts(shipped, feat)
+    plain = base.SerializeToString()
+    base.graph.output.append(onnx.helper.make_tensor_value_info(feat, onnx.TensorProto.FLOAT, ["batch", F, M, M]))
     onnx.checker.check_model(base)
     tmp_full = args.onnx + ".new"
     onnx.save(base, tmp_full)
+    torch.onnx.export(Head(head), (torch.randn(2, F, M, M),), head_path, dynamo=False, opset_version=17,
+                      input_names=["features"], output_names=["masks"],
+                      dynamic_axes={"features": {0: "batch"}, "masks": {0: "batch"}}, do_constant_folding=True)
+    onnx.checker.check_model(onnx.load(head_path))
 
-    # Check: heatmaps unchanged, masks = PyTorch head on the graph's own features.
+    # Checks: heatmaps unchanged, masks = PyTorch head on the graph's own features.
     so = ort.SessionOptions()
     so.intra_op_num_threads = 2
-    old = ort.InferenceSession(args.onnx, so, providers=["CPUExecutionProvider"])
+    old = ort.InferenceSession(plain, so, providers=["CPUExecutionProvider"])
     new = ort.InferenceSession(tmp_full, so, providers=["CPUExecutionProvider"])
-    probe = onnx.load(args.onnx)
-    probe.graph.output.append(onnx.helper.make_tensor_value_info(feat, onnx.TensorProto.FLOAT, None))
-    fsess = ort.InferenceSession(probe.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    hs = ort.InferenceSession(head_path, so, providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(0)
     worst_h = worst_m = 0.0
     for b in (1, 3, 8):
         x = rng.standard_normal((b, 3, card["input"]["height"], card["input"]["width"])).astype(np.float32)
         h_old = old.run(["heatmaps"], {"input": x})[0]
-        h_new, m_new = new.run(["heatmaps", "masks"], {"input": x})
-        f = fsess.run([feat], {"input": x})[0]
+        h_new, f = new.run(["heatmaps", feat], {"input": x})
+        m_new = hs.run(["masks"], {"features": f})[0]
         with torch.no_grad():
             m_ref = torch.sigmoid(head(torch.from_numpy(f))).numpy()
         assert m_new.shape == (b, len(ids), M, M), m_new.shape
@@ -115,17 +106,20 @@ def main(argv=None):
         worst_m = max(worst_m, float(np.abs(m_new - m_ref).max()))
     print(f"heatmaps vs shipped graph: max |diff| {worst_h}; masks vs PyTorch: {worst_m}")
     if worst_h != 0.0 or worst_m > 1e-5:
-        sys.exit("grafted graph does not match")
+        sys.exit("exported graphs do not match")
     os.replace(tmp_full, args.onnx)
 
     sha = hashlib.sha256(open(args.onnx, "rb").read()).hexdigest()
     card["onnx_sha256"] = sha
     card["mask_output"] = {
+        "model": os.path.basename(head_path),
+        "model_sha256": hashlib.sha256(open(head_path, "rb").read()).hexdigest(),
+        "features": feat, "features_input": "features",
         "name": "masks", "layout": "NCHW", "dtype": "float32", "channels": len(ids), "height": M, "width": M,
         "meaning": "probability that the heatmap cell shows the object (its visible part), one channel per "
                    "object in `objects` order; cell geometry as heatmap_cell_to_image",
-        "head": f"2 x (3x3 conv {ck['channels']}->64, ReLU), 1x1 conv -> {len(ids)}, sigmoid, on the input of "
-                "the heatmap head (frozen keypoint network)",
+        "head": f"2 x (3x3 conv {F}->64, ReLU), 1x1 conv -> {len(ids)}, sigmoid, on the keypoint graph's output "
+                "`features` (the input of its heatmap head; frozen keypoint network)",
         "training": {
             "data": f"{ck['args']['data']} ({ck['args']['split']}), {ck['train_instances']} instances; "
                     f"validation: scenes {ck['val_scenes']} ({ck['val_instances']} instances)",
@@ -143,7 +137,7 @@ def main(argv=None):
     with open(args.card, "w") as f:
         f.write(header)
         yaml.dump(card, f, Dumper=FlowDumper, sort_keys=False, width=120, allow_unicode=True)
-    print(f"wrote {args.onnx} (sha256 {sha[:12]}…) and {args.card}")
+    print(f"wrote {args.onnx} (sha256 {sha[:12]}...), {head_path} and {args.card}")
 
 
 if __name__ == "__main__":

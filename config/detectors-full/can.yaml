@@ -370,7 +370,7 @@ detectors:
   threshold: 0.5178522555789731
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 440
     failures: 430
@@ -744,7 +744,7 @@ detectors:
   threshold: 0.44854624505707147
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 440
     failures: 400

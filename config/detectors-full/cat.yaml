@@ -538,7 +538,7 @@ detectors:
   threshold: 0.5504931450374864
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 493
     failures: 451
@@ -1080,7 +1080,7 @@ detectors:
   threshold: 0.4545053186087513
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 493
     failures: 350

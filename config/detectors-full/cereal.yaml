@@ -450,7 +450,7 @@ detectors:
   threshold: 0.590811479816755
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 558
     failures: 525
@@ -904,7 +904,7 @@ detectors:
   threshold: 0.5103035426296357
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 558
     failures: 490

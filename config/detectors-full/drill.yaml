@@ -634,7 +634,7 @@ detectors:
   threshold: 0.4132757077697918
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 514
     failures: 452
@@ -1272,7 +1272,7 @@ detectors:
   threshold: 0.4187091639618212
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 514
     failures: 384

@@ -538,7 +538,7 @@ detectors:
   threshold: 0.7870545524392932
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 397
     failures: 391
@@ -1080,7 +1080,7 @@ detectors:
   threshold: 0.6391959361718312
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 397
     failures: 379

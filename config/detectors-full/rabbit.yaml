@@ -450,7 +450,7 @@ detectors:
   threshold: 0.8349355596567006
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 480
     failures: 470
@@ -904,7 +904,7 @@ detectors:
   threshold: 0.6312442143953417
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 480
     failures: 428

@@ -538,7 +538,7 @@ detectors:
   threshold: 0.8112608676040315
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 518
     failures: 510
@@ -1080,7 +1080,7 @@ detectors:
   threshold: 0.6016228000066104
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 518
     failures: 488

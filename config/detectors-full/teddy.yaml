@@ -450,7 +450,7 @@ detectors:
   threshold: 0.6508536111125878
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 669
     failures: 633
@@ -904,7 +904,7 @@ detectors:
   threshold: 0.48055233713684764
   c: 1.0
   trained_on:
-    dataset: /tmp/s4/repval/records.jsonl
+    dataset: /tmp/s4/repval2/records.jsonl
     split: all records
     samples: 669
     failures: 573

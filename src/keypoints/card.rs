@@ -66,11 +66,18 @@ pub struct OutputSpec {
     pub width: usize,
 }
 
-/// The optional visible-mask output (`train/export_mask.py`): one probability map per object,
-/// on the heatmap grid (same cell geometry).
+/// The optional visible-mask head (`train/export_mask.py`): a second ONNX model on the
+/// features the heatmap head reads (an extra output of the keypoint graph), giving one
+/// probability map per object on the heatmap grid (same cell geometry).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 pub struct MaskOutputSpec {
-    /// ONNX output name.
+    /// The head's ONNX file, relative to the card.
+    pub model: String,
+    /// The keypoint graph's output holding the features (N × F × M × M).
+    pub features: String,
+    /// The head's input name.
+    pub features_input: String,
+    /// The head's output name.
     pub name: String,
     /// Channels: one per object, in `objects` order.
     pub channels: usize,

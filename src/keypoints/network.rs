@@ -9,7 +9,7 @@ use nalgebra::Point2;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
 use ort::value::TensorRef;
 
-use super::card::{CardError, ModelCard};
+use super::card::{CardError, MaskOutputSpec, ModelCard};
 use super::crop::{resample_normalised, CropError, CropWindow, RgbView};
 use super::decode::decode_channel;
 
@@ -56,7 +56,7 @@ pub enum NetworkError {
     #[error(transparent)]
     Crop(#[from] CropError),
     /// Masks were asked of a model without a mask output.
-    #[error("model {model} has no mask output (train one with train/train_mask.py and graft it with train/export_mask.py)")]
+    #[error("model {model} has no mask output (train one with train/train_mask.py and export it with train/export_mask.py)")]
     NoMaskOutput {
         /// The model file.
         model: String,
@@ -139,9 +139,93 @@ pub struct KeypointNetwork {
     session: Session,
     card: ModelCard,
     input: Vec<f32>,
-    /// Output selections when the model has a mask output: heatmaps only (the mask head is then
-    /// not run), and heatmaps with masks.
-    selections: Option<[RunOptions<HasSelectedOutputs>; 2]>,
+    /// The mask head, when the card has a mask output.
+    masks: Option<MaskHead>,
+    /// Time of the mask head in the last [`KeypointNetwork::predict_with_masks`], µs.
+    last_mask_head_us: f64,
+}
+
+/// The visible-mask head: its own small session on the features the heatmap head reads (a
+/// second output of the keypoint graph), so that the plain path never pays for it.
+struct MaskHead {
+    session: Session,
+    /// Main-graph outputs: heatmaps only, and heatmaps with the features.
+    selections: [RunOptions<HasSelectedOutputs>; 2],
+    /// Feature channels.
+    channels: usize,
+}
+
+impl MaskHead {
+    fn load(
+        main: &Session,
+        card: &ModelCard,
+        m: &MaskOutputSpec,
+        model_path: &Path,
+        env: &ort::environment::Environment,
+        threads: usize,
+    ) -> Result<Self, NetworkError> {
+        let path = model_path
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(&m.model);
+        let mismatch = |message: String| NetworkError::Mismatch {
+            path: path.display().to_string(),
+            message,
+        };
+        if !path.exists() {
+            return Err(NetworkError::MissingModel {
+                path: path.display().to_string(),
+            });
+        }
+        let feat = main
+            .outputs()
+            .iter()
+            .find(|o| o.name() == m.features)
+            .ok_or_else(|| {
+                mismatch(format!("the keypoint model has no output {:?}", m.features))
+            })?;
+        let channels = match feat.dtype().tensor_shape() {
+            Some(s) if s.len() == 4 && s[2..] == [m.height as i64, m.width as i64] && s[1] > 0 => {
+                s[1] as usize
+            }
+            other => return Err(mismatch(format!("feature output shape {other:?}"))),
+        };
+        // The head runs right after the keypoint graph: its threads must not spin against the
+        // keypoint session's (still spinning) pool on a small machine.
+        let session = Session::builder(env)?
+            .with_intra_threads(threads.max(1))?
+            .with_inter_threads(1)?
+            .with_intra_op_spinning(false)?
+            .commit_from_file(&path)?;
+        let out = session
+            .outputs()
+            .iter()
+            .find(|o| o.name() == m.name)
+            .ok_or_else(|| mismatch(format!("no mask output named {:?}", m.name)))?;
+        let expect = [m.channels as i64, m.height as i64, m.width as i64];
+        match out.dtype().tensor_shape() {
+            Some(s) if s.len() == 4 && s[1..] == expect => {}
+            other => {
+                return Err(mismatch(format!(
+                    "mask output shape {other:?}, card says [N, {}, {}, {}]",
+                    m.channels, m.height, m.width
+                )))
+            }
+        }
+        let heatmaps = card.output.name.as_str();
+        Ok(Self {
+            session,
+            selections: [
+                RunOptions::new()?.with_outputs(OutputSelector::no_default().with(heatmaps)),
+                RunOptions::new()?.with_outputs(
+                    OutputSelector::no_default()
+                        .with(heatmaps)
+                        .with(m.features.as_str()),
+                ),
+            ],
+            channels,
+        })
+    }
 }
 
 impl std::fmt::Debug for KeypointNetwork {
@@ -212,46 +296,35 @@ impl KeypointNetwork {
                 )))
             }
         }
-        let selections = match &card.mask_output {
+        let masks = match &card.mask_output {
             None => None,
-            Some(m) => {
-                let out = session
-                    .outputs()
-                    .iter()
-                    .find(|o| o.name() == m.name)
-                    .ok_or_else(|| mismatch(format!("no mask output named {:?}", m.name)))?;
-                let expect = [m.channels as i64, m.height as i64, m.width as i64];
-                match out.dtype().tensor_shape() {
-                    Some(s) if s.len() == 4 && s[1..] == expect => {}
-                    other => {
-                        return Err(mismatch(format!(
-                            "mask output shape {other:?}, card says [N, {}, {}, {}]",
-                            m.channels, m.height, m.width
-                        )))
-                    }
-                }
-                let heatmaps = OutputSelector::no_default().with(card.output.name.as_str());
-                Some([
-                    RunOptions::new()?.with_outputs(heatmaps),
-                    RunOptions::new()?.with_outputs(
-                        OutputSelector::no_default()
-                            .with(card.output.name.as_str())
-                            .with(m.name.as_str()),
-                    ),
-                ])
-            }
+            Some(m) => Some(MaskHead::load(
+                &session,
+                &card,
+                m,
+                &model_path,
+                env,
+                threads,
+            )?),
         };
         Ok(Self {
             session,
             card,
             input: Vec::new(),
-            selections,
+            masks,
+            last_mask_head_us: 0.0,
         })
     }
 
     /// True when the model has a visible-mask output ([`KeypointNetwork::predict_with_masks`]).
     pub fn has_masks(&self) -> bool {
-        self.selections.is_some()
+        self.masks.is_some()
+    }
+
+    /// Time the mask head took in the last [`KeypointNetwork::predict_with_masks`] (all crops of
+    /// the batch), µs; included in that call's time, so that callers can book it apart.
+    pub fn last_mask_head_us(&self) -> f64 {
+        self.last_mask_head_us
     }
 
     /// The model card.
@@ -286,15 +359,16 @@ impl KeypointNetwork {
     /// # Errors
     /// [`NetworkError::Ort`] when onnxruntime fails.
     pub fn run_raw(&mut self, input: &[f32], batch: usize) -> Result<Vec<f32>, NetworkError> {
-        let options = self.selections.as_ref().map(|s| &s[0]);
         run_batch(
             &mut self.session,
+            self.masks.as_mut(),
             &self.card,
             input,
             batch,
-            options,
+            false,
             |h, _| h.to_vec(),
         )
+        .map(|(h, _)| h)
     }
 
     /// Predicts the keypoints of every requested crop of one image in one batched run.
@@ -373,13 +447,13 @@ impl KeypointNetwork {
         let cell = m_h * m_w;
         let objects = &self.card.objects;
         let mut preds = Vec::with_capacity(requests.len());
-        let options = self.selections.as_ref().map(|s| &s[usize::from(masks)]);
         let result = run_batch(
             &mut self.session,
+            self.masks.as_mut(),
             &self.card,
             &input,
             requests.len(),
-            options,
+            masks,
             |data, mask_data| {
                 for (b, (r, win)) in requests.iter().zip(&windows).enumerate() {
                     let obj = &objects[r.object];
@@ -406,36 +480,45 @@ impl KeypointNetwork {
             },
         );
         self.input = input;
-        result.map(|()| preds)
+        let (_, head_us) = result?;
+        self.last_mask_head_us = head_us;
+        Ok(preds)
     }
 }
 
-/// One onnxruntime run over a prepared batch, with the outputs `options` selects (all when
-/// `None`); `read` sees the heatmaps (N×C×M×M) and, when run, the masks (N×objects×M×M) in
-/// place.
+/// One onnxruntime run over a prepared batch (heatmaps only, and with `masks` also the
+/// features, then the mask head on them); `read` sees the heatmaps (N×C×M×M) and, when run,
+/// the masks (N×objects×M×M) in place.
 fn run_batch<R>(
     session: &mut Session,
+    head: Option<&mut MaskHead>,
     card: &ModelCard,
     input: &[f32],
     batch: usize,
-    options: Option<&RunOptions<HasSelectedOutputs>>,
+    masks: bool,
     read: impl FnOnce(&[f32], Option<&[f32]>) -> R,
-) -> Result<R, NetworkError> {
+) -> Result<(R, f64), NetworkError> {
     let (h, w) = (card.input.height, card.input.width);
     let tensor = TensorRef::from_array_view(([batch, 3, h, w], input))?;
     let inputs = ort::inputs![card.input.name.as_str() => tensor];
-    let outputs = match options {
-        Some(o) => session.run_with_options(inputs, o)?,
-        None => session.run(inputs)?,
+    let (Some(head), Some(spec)) = (head, card.mask_output.as_ref()) else {
+        let outputs = session.run(inputs)?;
+        let (_, data) = outputs[card.output.name.as_str()].try_extract_tensor::<f32>()?;
+        return Ok((read(data, None), 0.0));
     };
+    let outputs = session.run_with_options(inputs, &head.selections[usize::from(masks)])?;
     let (_, data) = outputs[card.output.name.as_str()].try_extract_tensor::<f32>()?;
-    let masks = match card
-        .mask_output
-        .as_ref()
-        .and_then(|m| outputs.get(m.name.as_str()))
-    {
-        Some(v) => Some(v.try_extract_tensor::<f32>()?.1),
-        None => None,
-    };
-    Ok(read(data, masks))
+    if !masks {
+        return Ok((read(data, None), 0.0));
+    }
+    let t0 = std::time::Instant::now();
+    let (_, features) = outputs[spec.features.as_str()].try_extract_tensor::<f32>()?;
+    let f =
+        TensorRef::from_array_view(([batch, head.channels, spec.height, spec.width], features))?;
+    let mask_out = head
+        .session
+        .run(ort::inputs![spec.features_input.as_str() => f])?;
+    let (_, m) = mask_out[spec.name.as_str()].try_extract_tensor::<f32>()?;
+    let head_us = t0.elapsed().as_secs_f64() * 1e6;
+    Ok((read(data, Some(m)), head_us))
 }
