@@ -1,11 +1,15 @@
 //! Conformal keypoint prediction (Yang & Pavone, CVPR 2023), the paper's second baseline.
 //!
-//! Split conformal prediction on heatmap keypoints: on a calibration split held apart from the
-//! detector's training and test data, each keypoint's nonconformity score is the distance of its
-//! true position from the prediction scaled by the heatmap peak, `a = s · ‖x_true − x_pred‖`
-//! (px). The `⌈(n + 1)(1 − α)⌉`-th smallest of the n calibration scores is the quantile `q`; the
-//! prediction set of a keypoint with confidence `s` is then the disc of radius `q / s` px around
-//! its prediction, which holds the true keypoint with probability ≥ 1 − α for exchangeable data.
+//! Split conformal prediction on heatmap keypoints, as the reference implementation
+//! (NVlabs/ConformalKeypoint, "ball" score) does it: a keypoint's nonconformity is the distance
+//! of its true position from the prediction, in heatmap cells of its crop, scaled by the
+//! heatmap peak, `a = s · ‖x_true − x_pred‖ · M / S` (crop side S px, M cells); an instance's
+//! score is the largest over its keypoints, so that a set covers an instance when it covers all
+//! of its keypoints at once. On a calibration split held apart from the detector's training and
+//! test data, the `⌈(n + 1)(1 − α)⌉`-th smallest of the n instance scores is the quantile `q`;
+//! the prediction set of a keypoint with confidence `s` is the disc of radius `q / s` cells
+//! (`q · S / (s · M)` px) around its prediction, and all keypoints of an exchangeable instance
+//! lie in their sets with probability ≥ 1 − α.
 //!
 //! Pose uncertainty is propagated by sampling: [`pose_spread`] draws a keypoint uniformly from
 //! every prediction set, solves PnP on the draw, and summarises the rotation distances of the
@@ -44,9 +48,26 @@ pub enum ConformalError {
     },
 }
 
-/// The nonconformity score of one keypoint: `s · ‖x_true − x_pred‖` (px; confidence s ∈ [0, 1]).
-pub fn nonconformity(pred_px: Point2<f64>, confidence: f64, truth_px: Point2<f64>) -> f64 {
-    confidence * (truth_px - pred_px).norm()
+/// The nonconformity score of one keypoint: `s · ‖x_true − x_pred‖ · cells_per_px` (heatmap
+/// cells; positions in image px, confidence s ∈ [0, 1], `cells_per_px` = M / S of its crop).
+pub fn nonconformity(
+    pred_px: Point2<f64>,
+    confidence: f64,
+    truth_px: Point2<f64>,
+    cells_per_px: f64,
+) -> f64 {
+    confidence * (truth_px - pred_px).norm() * cells_per_px
+}
+
+/// One keypoint of an instance: prediction (px), confidence, true position (px).
+pub type KeypointTruth = (Point2<f64>, f64, Point2<f64>);
+
+/// An instance's score: the largest nonconformity over its keypoints (NaN when it has none).
+pub fn instance_score(keypoints: &[KeypointTruth], cells_per_px: f64) -> f64 {
+    keypoints
+        .iter()
+        .map(|(p, s, t)| nonconformity(*p, *s, *t, cells_per_px))
+        .fold(f64::NAN, f64::max)
 }
 
 /// A split-conformal calibration of keypoint prediction sets.
@@ -54,9 +75,9 @@ pub fn nonconformity(pred_px: Point2<f64>, confidence: f64, truth_px: Point2<f64
 pub struct KeypointCalibration {
     /// Miscoverage α (target coverage 1 − α).
     pub alpha: f64,
-    /// The conformal quantile q of the scores, px (a set's radius is q / s).
-    pub quantile_px: f64,
-    /// Calibration scores it was made from.
+    /// The conformal quantile q of the instance scores, heatmap cells (a set's radius is q / s).
+    pub quantile: f64,
+    /// Calibration instances it was made from.
     pub scores: usize,
 }
 
@@ -83,23 +104,38 @@ impl KeypointCalibration {
         v.sort_by(f64::total_cmp);
         Ok(Self {
             alpha,
-            quantile_px: v[needed - 1],
+            quantile: v[needed - 1],
             scores: n,
         })
     }
 
-    /// Radius of the prediction set of a keypoint with confidence `s`, px (infinite for s ≤ 0).
-    pub fn radius_px(&self, confidence: f64) -> f64 {
-        if confidence > 0.0 {
-            self.quantile_px / confidence
+    /// Radius of the prediction set of a keypoint with confidence `s` in a crop of
+    /// `cells_per_px`, px (infinite for s ≤ 0).
+    pub fn radius_px(&self, confidence: f64, cells_per_px: f64) -> f64 {
+        if confidence > 0.0 && cells_per_px > 0.0 {
+            self.quantile / (confidence * cells_per_px)
         } else {
             f64::INFINITY
         }
     }
 
     /// True when the prediction set of `pred_px` (confidence `s`) holds `truth_px`.
-    pub fn covers(&self, pred_px: Point2<f64>, confidence: f64, truth_px: Point2<f64>) -> bool {
-        nonconformity(pred_px, confidence, truth_px) <= self.quantile_px
+    pub fn covers(
+        &self,
+        pred_px: Point2<f64>,
+        confidence: f64,
+        truth_px: Point2<f64>,
+        cells_per_px: f64,
+    ) -> bool {
+        nonconformity(pred_px, confidence, truth_px, cells_per_px) <= self.quantile
+    }
+
+    /// True when every keypoint of an instance lies in its set (what the calibration
+    /// guarantees with probability ≥ 1 − α).
+    pub fn covers_all(&self, keypoints: &[KeypointTruth], cells_per_px: f64) -> bool {
+        keypoints
+            .iter()
+            .all(|(p, s, t)| self.covers(*p, *s, *t, cells_per_px))
     }
 }
 
@@ -163,10 +199,12 @@ pub struct SpreadInput<'a> {
     pub confidences: &'a [f64],
     /// The estimated (PnP) pose, model → camera, mm.
     pub pose: &'a Pose,
+    /// Heatmap cells per image pixel of the detection's crop (M / S).
+    pub cells_per_px: f64,
 }
 
 /// Draws `sampling.poses` keypoint sets uniformly from the prediction sets (a disc of radius
-/// `q / s` around each keypoint with s above `min_confidence`), solves PnP on each and returns
+/// `q / s` cells around each keypoint with s above `min_confidence`), solves PnP on each and returns
 /// the spread of their rotations around `input.pose`. Deterministic for a given seed.
 pub fn pose_spread(
     input: &SpreadInput<'_>,
@@ -191,7 +229,7 @@ pub fn pose_spread(
     for _ in 0..sampling.poses {
         for (i, p) in input.keypoints_px.iter().enumerate() {
             if weights[i] > 0.0 {
-                let radius = calibration.radius_px(input.confidences[i]);
+                let radius = calibration.radius_px(input.confidences[i], input.cells_per_px);
                 let r = radius * rng.random::<f64>().sqrt();
                 let phi = std::f64::consts::TAU * rng.random::<f64>();
                 draw[i] = Point2::new(p.x + r * phi.cos(), p.y + r * phi.sin());
@@ -240,17 +278,17 @@ mod tests {
         // n = 9, α = 0.2: ⌈10 · 0.8⌉ = 8th smallest.
         let scores = [9.0, 1.0, 8.0, 2.0, 7.0, 3.0, 6.0, 4.0, 5.0];
         let c = KeypointCalibration::fit(&scores, 0.2).unwrap();
-        assert_eq!(c.quantile_px, 8.0);
+        assert_eq!(c.quantile, 8.0);
         assert_eq!(c.scores, 9);
         // n = 99, α = 0.1: ⌈100 · 0.9⌉ = 90th smallest.
         let scores: Vec<f64> = (1..=99).map(f64::from).collect();
         assert_eq!(
-            KeypointCalibration::fit(&scores, 0.1).unwrap().quantile_px,
+            KeypointCalibration::fit(&scores, 0.1).unwrap().quantile,
             90.0
         );
         // NaN scores are left out.
         let c = KeypointCalibration::fit(&[1.0, f64::NAN, 2.0, 3.0, 4.0], 0.5).unwrap();
-        assert_eq!((c.quantile_px, c.scores), (3.0, 4));
+        assert_eq!((c.quantile, c.scores), (3.0, 4));
     }
 
     #[test]
@@ -270,46 +308,65 @@ mod tests {
     }
 
     #[test]
-    fn sets_scale_with_confidence() {
+    fn sets_scale_with_confidence_and_crop() {
         let c = KeypointCalibration {
             alpha: 0.1,
-            quantile_px: 2.0,
+            quantile: 2.0,
             scores: 10,
         };
-        assert_eq!(c.radius_px(0.5), 4.0);
-        assert_eq!(c.radius_px(0.0), f64::INFINITY);
+        // q = 2 cells, s = 0.5: 4 cells; at 0.25 cells per px (a 128 px crop, 32 cells): 16 px.
+        assert_eq!(c.radius_px(0.5, 1.0), 4.0);
+        assert_eq!(c.radius_px(0.5, 0.25), 16.0);
+        assert_eq!(c.radius_px(0.0, 1.0), f64::INFINITY);
         let p = Point2::new(10.0, 10.0);
-        assert!(c.covers(p, 0.5, Point2::new(13.9, 10.0)));
-        assert!(!c.covers(p, 0.5, Point2::new(14.1, 10.0)));
+        assert!(c.covers(p, 0.5, Point2::new(25.9, 10.0), 0.25));
+        assert!(!c.covers(p, 0.5, Point2::new(26.1, 10.0), 0.25));
+        // An instance is covered when all of its keypoints are; its score is their maximum.
+        let inst = [
+            (p, 0.5, Point2::new(12.0, 10.0)),
+            (p, 0.9, Point2::new(10.0, 15.0)),
+        ];
+        assert_eq!(
+            instance_score(&inst, 0.25),
+            (0.5f64 * 2.0 * 0.25).max(0.9 * 5.0 * 0.25)
+        );
+        assert!(c.covers_all(&inst, 0.25));
+        let miss = [inst[0], (p, 0.9, Point2::new(10.0, 20.0))];
+        assert!(!c.covers_all(&miss, 0.25));
+        assert!(instance_score(&[], 1.0).is_nan());
     }
 
     #[test]
     fn coverage_matches_one_minus_alpha_on_exchangeable_data() {
-        // Keypoint errors drawn from one distribution for calibration and test: the test
-        // coverage of the sets is within ±2 % of 1 − α.
+        // Instances of 8 keypoints with errors drawn from one distribution for calibration and
+        // test, crops of random size: the share of test instances with every keypoint in its set
+        // is within ±2 % of 1 − α.
         let mut rng = Pcg64Mcg::seed_from_u64(5);
-        let mut draw = |n: usize| -> Vec<(Point2<f64>, f64, Point2<f64>)> {
+        let mut draw = |n: usize| -> Vec<(Vec<KeypointTruth>, f64)> {
             (0..n)
                 .map(|_| {
-                    let s: f64 = rng.random_range(0.05..1.0);
-                    let sigma = 1.0 + 4.0 * (1.0 - s);
-                    let e = Point2::new(
-                        sigma * (rng.random::<f64>() - 0.5) * 3.0,
-                        sigma * (rng.random::<f64>() - 0.5) * 3.0,
-                    );
-                    (Point2::new(0.0, 0.0), s, e)
+                    let side: f64 = rng.random_range(40.0..300.0);
+                    let kps = (0..8)
+                        .map(|_| {
+                            let s: f64 = rng.random_range(0.05..1.0);
+                            let sigma = side / 32.0 * (1.0 + 4.0 * (1.0 - s));
+                            let e = Point2::new(
+                                sigma * (rng.random::<f64>() - 0.5) * 3.0,
+                                sigma * (rng.random::<f64>() - 0.5) * 3.0,
+                            );
+                            (Point2::new(0.0, 0.0), s, e)
+                        })
+                        .collect();
+                    (kps, 32.0 / side)
                 })
                 .collect()
         };
         let cal = draw(2000);
         let test = draw(20000);
         for alpha in [0.05, 0.1, 0.2] {
-            let scores: Vec<f64> = cal
-                .iter()
-                .map(|(p, s, t)| nonconformity(*p, *s, *t))
-                .collect();
+            let scores: Vec<f64> = cal.iter().map(|(k, c)| instance_score(k, *c)).collect();
             let c = KeypointCalibration::fit(&scores, alpha).unwrap();
-            let covered = test.iter().filter(|(p, s, t)| c.covers(*p, *s, *t)).count();
+            let covered = test.iter().filter(|(k, cpp)| c.covers_all(k, *cpp)).count();
             let coverage = covered as f64 / test.len() as f64;
             assert!(
                 (coverage - (1.0 - alpha)).abs() < 0.02,
@@ -354,13 +411,14 @@ mod tests {
             keypoints_px: &px,
             confidences: &s,
             pose: &pose,
+            cells_per_px: 1.0,
         };
         let at = |q: f64| {
             pose_spread(
                 &input,
                 &KeypointCalibration {
                     alpha: 0.1,
-                    quantile_px: q,
+                    quantile: q,
                     scores: 100,
                 },
                 &Sampling::default(),
@@ -394,10 +452,11 @@ mod tests {
                 keypoints_px: &px,
                 confidences: &s,
                 pose: &pose,
+                cells_per_px: 1.0,
             },
             &KeypointCalibration {
                 alpha: 0.1,
-                quantile_px: 1.0,
+                quantile: 1.0,
                 scores: 100,
             },
             &Sampling {

@@ -133,7 +133,7 @@ fn eval_scores_every_detection_and_caches_records() {
         .ends_with("(val)"));
     assert_eq!(conformal["poses"], 50);
     let coverage = conformal["coverage"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&coverage) && conformal["test_keypoints"].as_u64().unwrap() > 0);
+    assert!((0.0..=1.0).contains(&coverage) && conformal["test_instances"].as_u64().unwrap() > 0);
     let posed: Vec<&Value> = records.iter().filter(|r| r["R"].is_array()).collect();
     let spread: Vec<&Value> = posed
         .iter()

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use metapose::bop::BopDataset;
 use metapose::conformal::Sampling;
-use metapose::eval::conformal::{annotate, calibrate};
+use metapose::eval::conformal::{annotate, calibrate, CropScale};
 use metapose::eval::dataset::{run_dataset_with, BoxNoise, DatasetRun};
 use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
 use metapose::eval::records::{read_records, write_records, Record};
@@ -165,6 +165,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let card = network.card().clone();
     let mut pipeline = Pipeline::new(network, PipelineConfig::default());
     let model_kp = model_keypoints(&card.objects);
+    let crop = CropScale {
+        factor: card.crop.factor,
+        grid: card.output.width,
+    };
     if args.calibration_split == args.split {
         anyhow::bail!(
             "--calibration-split must differ from --split (the calibration is held apart)"
@@ -173,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     // The calibration split needs keypoints only: it runs before Meta Pose-Full is switched on.
     let calibration = if args.dataset.join(&args.calibration_split).is_dir() {
         let recs = split_records(&args, &args.calibration_split, "calibration", &mut pipeline)?;
-        Some(calibrate(&recs, &model_kp, args.conformal_alpha)?)
+        Some(calibrate(&recs, &model_kp, crop, args.conformal_alpha)?)
     } else {
         tracing::warn!(
             split = %args.calibration_split,
@@ -199,6 +203,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &mut records,
             &model_kp,
             &calibrations,
+            crop,
             &sampling,
             &format!("{} ({})", args.dataset.display(), args.calibration_split),
         );

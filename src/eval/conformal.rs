@@ -10,17 +10,38 @@ use serde::Serialize;
 use super::records::Record;
 use crate::camera::Intrinsics;
 use crate::conformal::{
-    nonconformity, pose_spread, ConformalError, KeypointCalibration, Sampling, SpreadInput,
+    instance_score, pose_spread, ConformalError, KeypointCalibration, KeypointTruth, Sampling,
+    SpreadInput,
 };
 use crate::geometry::Pose;
+
+/// The crop geometry the nonconformity is measured in: a detection's crop has side
+/// `factor · max(w, h)` px and `grid` heatmap cells (the model card's `crop.factor` and heatmap
+/// width).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CropScale {
+    /// Crop side over the box's larger side.
+    pub factor: f64,
+    /// Heatmap cells along the crop side.
+    pub grid: usize,
+}
+
+impl CropScale {
+    /// Heatmap cells per image pixel for a record's box (NaN for a box without extent).
+    pub fn cells_per_px(&self, r: &Record) -> f64 {
+        let side = self.factor * r.bbox[2].max(r.bbox[3]);
+        if side > 0.0 {
+            self.grid as f64 / side
+        } else {
+            f64::NAN
+        }
+    }
+}
 
 /// Each keypoint of a record with its true image position under the ground-truth pose:
 /// `(predicted px, confidence, true px)`. Keypoints whose truth lies behind the camera, and
 /// records with a malformed K, give nothing.
-pub fn keypoint_truths(
-    r: &Record,
-    model_keypoints_mm: &[Vector3<f64>],
-) -> Vec<(Point2<f64>, f64, Point2<f64>)> {
+pub fn keypoint_truths(r: &Record, model_keypoints_mm: &[Vector3<f64>]) -> Vec<KeypointTruth> {
     let Ok(k) = Intrinsics::from_k(&r.k) else {
         return Vec::new();
     };
@@ -38,15 +59,17 @@ pub fn keypoint_truths(
         .collect()
 }
 
-/// Per-object split-conformal calibrations from the records of a calibration split (every
-/// record with keypoints counts, scored or not: the sets do not depend on the pose).
+/// Per-object split-conformal calibrations from the records of a calibration split: one
+/// instance score (the largest keypoint nonconformity, heatmap cells) per record with
+/// keypoints, scored or not (the sets do not depend on the pose).
 ///
 /// # Errors
-/// [`ConformalError`] naming nothing for α outside (0, 1); an object with too few calibration
-/// keypoints is left out (and logged), so it gets no conformal features.
+/// [`ConformalError`] for α outside (0, 1); an object with too few calibration instances is
+/// left out (and logged), so it gets no conformal features.
 pub fn calibrate(
     calibration: &[Record],
     model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    crop: CropScale,
     alpha: f64,
 ) -> Result<BTreeMap<u32, KeypointCalibration>, ConformalError> {
     let mut scores: BTreeMap<u32, Vec<f64>> = BTreeMap::new();
@@ -54,11 +77,13 @@ pub fn calibrate(
         let Some((_, model)) = model_keypoints.get(&r.obj_id) else {
             continue;
         };
-        scores.entry(r.obj_id).or_default().extend(
-            keypoint_truths(r, model)
-                .into_iter()
-                .map(|(p, s, t)| nonconformity(p, s, t)),
-        );
+        let truths = keypoint_truths(r, model);
+        if !truths.is_empty() {
+            scores
+                .entry(r.obj_id)
+                .or_default()
+                .push(instance_score(&truths, crop.cells_per_px(r)));
+        }
     }
     let mut out = BTreeMap::new();
     for (obj_id, s) in scores {
@@ -78,14 +103,16 @@ pub fn calibrate(
 pub struct ObjectCoverage {
     /// Object name.
     pub object: String,
-    /// The conformal quantile q, px.
-    pub quantile_px: f64,
-    /// Calibration keypoints.
-    pub calibration_keypoints: usize,
-    /// Evaluated keypoints.
-    pub test_keypoints: usize,
-    /// Share of evaluated keypoints whose true position lies in its set.
+    /// The conformal quantile q, heatmap cells (a set's radius is q / s cells).
+    pub quantile_cells: f64,
+    /// Calibration instances.
+    pub calibration_instances: usize,
+    /// Evaluated instances.
+    pub test_instances: usize,
+    /// Share of evaluated instances with every keypoint in its set (the guaranteed quantity).
     pub coverage: f64,
+    /// Share of evaluated keypoints in their sets (marginal, for reference).
+    pub keypoint_coverage: f64,
 }
 
 /// The conformal block of `report.json`.
@@ -97,10 +124,12 @@ pub struct ConformalSummary {
     pub calibration: String,
     /// Poses sampled per detection.
     pub poses: usize,
-    /// Coverage over every evaluated keypoint of every calibrated object.
+    /// Share of evaluated instances of calibrated objects with all keypoints in their sets.
     pub coverage: f64,
-    /// Evaluated keypoints.
-    pub test_keypoints: usize,
+    /// Evaluated instances.
+    pub test_instances: usize,
+    /// Share of their keypoints in their sets (marginal).
+    pub keypoint_coverage: f64,
     /// Per object.
     pub objects: Vec<ObjectCoverage>,
 }
@@ -126,23 +155,30 @@ pub fn annotate(
     records: &mut [Record],
     model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
     calibrations: &BTreeMap<u32, KeypointCalibration>,
+    crop: CropScale,
     sampling: &Sampling,
     calibration_name: &str,
 ) -> ConformalSummary {
-    let mut counts: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+    // Per object: (instances covered, instances, keypoints covered, keypoints).
+    let mut counts: BTreeMap<u32, [usize; 4]> = BTreeMap::new();
     for r in records.iter_mut() {
         let (Some((_, model)), Some(cal)) =
             (model_keypoints.get(&r.obj_id), calibrations.get(&r.obj_id))
         else {
             continue;
         };
+        let cells_per_px = crop.cells_per_px(r);
         let truths = keypoint_truths(r, model);
-        let c = counts.entry(r.obj_id).or_default();
-        c.0 += truths
-            .iter()
-            .filter(|(p, s, t)| cal.covers(*p, *s, *t))
-            .count();
-        c.1 += truths.len();
+        if !truths.is_empty() {
+            let c = counts.entry(r.obj_id).or_default();
+            c[0] += usize::from(cal.covers_all(&truths, cells_per_px));
+            c[1] += 1;
+            c[2] += truths
+                .iter()
+                .filter(|(p, s, t)| cal.covers(*p, *s, *t, cells_per_px))
+                .count();
+            c[3] += truths.len();
+        }
         let (Some(pose), Ok(k)) = (r.pose(), Intrinsics::from_k(&r.k)) else {
             continue;
         };
@@ -163,6 +199,7 @@ pub fn annotate(
                 keypoints_px: &px,
                 confidences: &s,
                 pose: &pose,
+                cells_per_px,
             },
             cal,
             &Sampling {
@@ -174,24 +211,26 @@ pub fn annotate(
             .insert("conformal".into(), t0.elapsed().as_secs_f64() * 1e6);
         r.conformal = Some(spread);
     }
+    let share = |a: usize, b: usize| a as f64 / b.max(1) as f64;
     let objects: Vec<ObjectCoverage> = counts
         .iter()
-        .map(|(id, &(covered, n))| ObjectCoverage {
+        .map(|(id, c)| ObjectCoverage {
             object: model_keypoints[id].0.clone(),
-            quantile_px: calibrations[id].quantile_px,
-            calibration_keypoints: calibrations[id].scores,
-            test_keypoints: n,
-            coverage: covered as f64 / n.max(1) as f64,
+            quantile_cells: calibrations[id].quantile,
+            calibration_instances: calibrations[id].scores,
+            test_instances: c[1],
+            coverage: share(c[0], c[1]),
+            keypoint_coverage: share(c[2], c[3]),
         })
         .collect();
-    let covered: usize = counts.values().map(|c| c.0).sum();
-    let total: usize = counts.values().map(|c| c.1).sum();
+    let sum = |k: usize| counts.values().map(|c| c[k]).sum::<usize>();
     ConformalSummary {
         alpha: calibrations.values().next().map_or(f64::NAN, |c| c.alpha),
         calibration: calibration_name.to_string(),
         poses: sampling.poses,
-        coverage: covered as f64 / total.max(1) as f64,
-        test_keypoints: total,
+        coverage: share(sum(0), sum(1)),
+        test_instances: sum(1),
+        keypoint_coverage: share(sum(2), sum(3)),
         objects,
     }
 }
@@ -207,25 +246,28 @@ pub fn conformal_markdown(s: &ConformalSummary) -> String {
     );
     let _ = writeln!(
         md,
-        "Coverage on this split: **{:.2} %** of {} keypoints (target {:.0} %).\n",
+        "Coverage on this split: **{:.2} %** of {} instances with every keypoint in its set \
+         (target {:.0} %); {:.2} % of their keypoints.\n",
         100.0 * s.coverage,
-        s.test_keypoints,
-        100.0 * (1.0 - s.alpha)
+        s.test_instances,
+        100.0 * (1.0 - s.alpha),
+        100.0 * s.keypoint_coverage
     );
     let _ = writeln!(
         md,
-        "| object | q (px) | calibration keypoints | keypoints | coverage |"
+        "| object | q (heatmap cells) | calibration instances | instances | coverage | keypoint coverage |"
     );
-    let _ = writeln!(md, "|---|---|---|---|---|");
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
     for o in &s.objects {
         let _ = writeln!(
             md,
-            "| {} | {:.2} | {} | {} | {:.2} % |",
+            "| {} | {:.3} | {} | {} | {:.2} % | {:.2} % |",
             o.object,
-            o.quantile_px,
-            o.calibration_keypoints,
-            o.test_keypoints,
-            100.0 * o.coverage
+            o.quantile_cells,
+            o.calibration_instances,
+            o.test_instances,
+            100.0 * o.coverage,
+            100.0 * o.keypoint_coverage
         );
     }
     md
