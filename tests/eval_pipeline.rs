@@ -44,7 +44,8 @@ fn eval_scores_every_detection_and_caches_records() {
         "--seed",
         "77",
     ]);
-    // A calibration split for the conformal baseline (held apart from the evaluated one).
+    // A calibration split for the conformal baseline (held apart from the evaluated one); an
+    // object needs ≥ 9 instances there for coverage 0.9.
     run(&[
         "synth",
         "--out",
@@ -52,9 +53,9 @@ fn eval_scores_every_detection_and_caches_records() {
         "--split",
         "val",
         "--scenes",
-        "1",
+        "3",
         "--images-per-scene",
-        "6",
+        "10",
         "--seed",
         "78",
     ]);
