@@ -4,6 +4,8 @@
 # way `ros2 bag play` would), stops both, and prints what the node did.
 # Everything stays on 127.0.0.1 (loopback only), on ROS_DOMAIN_ID (default 42 here).
 # Output: target/node-demo/outputs.mcap (open it in Foxglove beside bags/demo.mcap).
+# Extra arguments go to the node's --ros-args, e.g. Meta Pose-Full:
+#   launch-free-scripts/node-demo.sh -p full:=true -p detectors:=config/detectors-full
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-42}"
@@ -14,7 +16,7 @@ bin=./target/release/metapose
 rec=$!
 "$bin" node --ros-args --params-file config/node.yaml -p loopback_only:=true \
   -p image_transport:=compressed -p overlay:=true \
-  -r image:=/camera/image_raw -r camera_info:=/camera/camera_info \
+  -r image:=/camera/image_raw -r camera_info:=/camera/camera_info "$@" \
   > "$out/node.json" 2> "$out/node.log" &
 node=$!
 trap 'kill -INT $node $rec 2>/dev/null || true' EXIT
