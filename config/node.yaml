@@ -33,6 +33,9 @@ metapose:
     # detectors: config/detectors-full (metapose train-detectors --method metapose-full).
     full: false
     meshes: models
+    # With full: subscribe `masks` (an external segmenter's instance label image, mono8/mono16,
+    # label i+1 = detection i of the Detection2DArray with the same stamp) instead of the mask head.
+    masks: false
     # Least time between two ~/reestimate requests for one object, s of image stamp.
     reestimate_cooldown_s: 1.0
     # Period of /diagnostics, s.

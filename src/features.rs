@@ -324,6 +324,7 @@ mod tests {
                 chamfer_px: 1.5,
                 coverage: 0.75,
                 boundary_points: 40,
+                source: crate::mask::MaskSource::Head,
             },
         };
         let input = FeatureInput {

@@ -73,6 +73,52 @@ impl Mask {
     }
 }
 
+/// An instance label image from an external segmenter, aligned with the camera image: pixel
+/// value `v > 0` belongs to detection `v − 1` of the detection array with the same stamp, 0 is
+/// background. Row-major, `width × height`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LabelImage {
+    /// Width, px.
+    pub width: usize,
+    /// Height, px.
+    pub height: usize,
+    /// Labels, row-major.
+    pub data: Vec<u16>,
+}
+
+impl LabelImage {
+    /// The mask of label `value` over the image window of columns `[x0, x0 + width)` and rows
+    /// `[y0, y0 + height)` (clipped reads: outside the label image is background).
+    pub fn mask(&self, value: u16, x0: i64, y0: i64, width: usize, height: usize) -> Mask {
+        let mut m = Mask::empty(x0, y0, width, height);
+        for row in 0..height {
+            let v = y0 + row as i64;
+            if v < 0 || v >= self.height as i64 {
+                continue;
+            }
+            for col in 0..width {
+                let u = x0 + col as i64;
+                if u >= 0 && u < self.width as i64 {
+                    m.data[row * width + col] =
+                        self.data[v as usize * self.width + u as usize] == value;
+                }
+            }
+        }
+        m
+    }
+}
+
+/// Where an observed mask came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MaskSource {
+    /// The keypoint network's mask head.
+    #[default]
+    Head,
+    /// An external segmenter's label image.
+    Segmenter,
+}
+
 /// Mask consistency of one detection.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MaskConsistency {
@@ -83,6 +129,9 @@ pub struct MaskConsistency {
     pub coverage: f64,
     /// Observed boundary points.
     pub boundary_points: usize,
+    /// Where the observed mask came from.
+    #[serde(default)]
+    pub source: MaskSource,
 }
 
 /// Compares an observed mask with the rendered one. An empty observed mask has nothing to
@@ -98,6 +147,7 @@ pub fn consistency(observed: &Mask, rendered: &Mask, delta_px: f64) -> MaskConsi
             chamfer_px: diag.max(1.0),
             coverage: 0.0,
             boundary_points: obs.len(),
+            source: MaskSource::Head,
         };
     }
     let mut sum = 0.0;
@@ -117,6 +167,7 @@ pub fn consistency(observed: &Mask, rendered: &Mask, delta_px: f64) -> MaskConsi
         chamfer_px: sum / obs.len() as f64,
         coverage: near as f64 / obs.len() as f64,
         boundary_points: obs.len(),
+        source: MaskSource::Head,
     }
 }
 
@@ -191,6 +242,27 @@ mod tests {
             "{c:?}"
         );
         assert!(c.coverage > 0.2 && c.coverage < 0.6, "{c:?}");
+    }
+
+    #[test]
+    fn label_images_give_one_detections_mask() {
+        // 4 × 3 labels: detection 0 (label 1) in the left column, detection 1 (label 2) right.
+        let labels = LabelImage {
+            width: 4,
+            height: 3,
+            data: vec![1, 0, 0, 2, 1, 0, 2, 2, 1, 0, 0, 2],
+        };
+        let m = labels.mask(2, 2, 0, 3, 3);
+        assert_eq!((m.x0, m.width), (2, 3));
+        assert_eq!(
+            m.data,
+            [false, true, false, true, true, false, false, true, false]
+        );
+        // Outside the label image is background.
+        assert_eq!(
+            labels.mask(1, -1, -1, 2, 2).data,
+            [false, false, false, true]
+        );
     }
 
     #[test]

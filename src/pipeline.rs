@@ -15,6 +15,7 @@ use crate::features::full_features;
 use crate::features::{render_free_into, FeatureInput, RenderCheck};
 use crate::geometry::Pose;
 use crate::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
+use crate::mask::LabelImage;
 use crate::pnp::{solve_ransac, PnpParams, PnpProblem};
 
 /// A 2D detection box entering the pipeline.
@@ -35,6 +36,9 @@ pub struct Frame<'a> {
     pub camera: &'a Camera,
     /// Detections, in input order.
     pub detections: &'a [Detection2D],
+    /// An external segmenter's instance labels for this image (label `i + 1` = detection `i`),
+    /// used by Meta Pose-Full instead of the mask head when present and of the image's size.
+    pub labels: Option<&'a LabelImage>,
 }
 
 /// Why a detection was not scored (or `Ok`).
@@ -400,7 +404,14 @@ impl Pipeline {
                 continue;
             }
             #[cfg(feature = "render")]
-            if let (Some(checker), Some(observed)) = (self.full.as_mut(), pred.mask.as_deref()) {
+            if let (Some(checker), Some(grid)) = (self.full.as_mut(), pred.mask.as_deref()) {
+                use crate::render_check::Observed;
+                let observed = match frame.labels {
+                    Some(l) if l.width == frame.image.width && l.height == frame.image.height => {
+                        Observed::Labels(l, u16::try_from(i + 1).unwrap_or(u16::MAX))
+                    }
+                    _ => Observed::Grid(grid),
+                };
                 let input = crate::render_check::CheckInput {
                     intrinsics: &intrinsics,
                     width: frame.image.width,
@@ -408,7 +419,7 @@ impl Pipeline {
                     request: *req,
                     obj_id: obj.id,
                     pose: &sol.pose,
-                    observed_mask: observed,
+                    observed,
                     window: pred.window,
                 };
                 match checker.check(&mut self.network, &input) {

@@ -15,7 +15,7 @@ use crate::geometry::Pose;
 use crate::keypoints::{
     CropRequest, CropWindow, KeypointNetwork, ModelCard, NetworkError, RgbView,
 };
-use crate::mask::{consistency, Mask, COVERAGE_DELTA_PX};
+use crate::mask::{consistency, LabelImage, Mask, MaskConsistency, MaskSource, COVERAGE_DELTA_PX};
 use crate::mesh::Mesh;
 use crate::render::{Instance, Light, MeshHandle, RenderError, Renderer, View};
 
@@ -59,10 +59,19 @@ pub struct CheckInput<'a> {
     pub obj_id: u32,
     /// The estimated pose, model → camera, mm.
     pub pose: &'a Pose,
-    /// The network's visible-mask probabilities of the image crop (M×M, row-major).
-    pub observed_mask: &'a [f32],
+    /// The observed visible mask.
+    pub observed: Observed<'a>,
     /// The image crop's window.
     pub window: CropWindow,
+}
+
+/// Where the observed visible mask of a detection comes from.
+#[derive(Debug, Clone, Copy)]
+pub enum Observed<'a> {
+    /// The network's mask-head probabilities of the image crop (M×M, row-major).
+    Grid(&'a [f32]),
+    /// An external segmenter's label image and this detection's label.
+    Labels(&'a LabelImage, u16),
 }
 
 /// Stage times of one check, µs.
@@ -166,12 +175,19 @@ impl RenderChecker {
             )?
             .remove(0);
         let t2 = Instant::now();
-        let observed = observed_mask(
-            input.observed_mask,
-            &input.window,
-            input.width,
-            input.height,
-        );
+        let (observed, source) = match input.observed {
+            Observed::Grid(grid) => (
+                observed_mask(grid, &input.window, input.width, input.height),
+                MaskSource::Head,
+            ),
+            Observed::Labels(labels, value) => {
+                let w = window_pixels(&input.window, input.width, input.height);
+                (
+                    labels.mask(value, w.x0, w.y0, w.width, w.height),
+                    MaskSource::Segmenter,
+                )
+            }
+        };
         let mut rendered = Mask::empty(observed.x0, observed.y0, observed.width, observed.height);
         for row in 0..observed.height {
             for col in 0..observed.width {
@@ -179,7 +195,10 @@ impl RenderChecker {
                 rendered.data[row * observed.width + col] = out.ids[v * input.width + u] == 1;
             }
         }
-        let mask = consistency(&observed, &rendered, COVERAGE_DELTA_PX);
+        let mask = MaskConsistency {
+            source,
+            ..consistency(&observed, &rendered, COVERAGE_DELTA_PX)
+        };
         let t3 = Instant::now();
         let check = RenderCheck {
             keypoints: pred
@@ -202,11 +221,9 @@ impl RenderChecker {
     }
 }
 
-/// The image pixels whose centres lie in the crop window (clipped to the image), as a mask:
-/// each pixel's probability is the bilinear interpolation of the M×M grid at its heatmap
-/// coordinate (`h = (p − o)·M/S − 0.5`, clamped to the grid), thresholded at 0.5.
-pub fn observed_mask(grid: &[f32], window: &CropWindow, width: usize, height: usize) -> Mask {
-    let m = (grid.len() as f64).sqrt().round() as usize;
+/// An empty mask over the image pixels whose centres lie in the crop window (clipped to the
+/// image).
+fn window_pixels(window: &CropWindow, width: usize, height: usize) -> Mask {
     let o = window.origin_px;
     let s = window.side_px;
     let u0 = (o.x.ceil().max(0.0) as i64).min(width as i64);
@@ -214,7 +231,18 @@ pub fn observed_mask(grid: &[f32], window: &CropWindow, width: usize, height: us
     let u1 = ((o.x + s).floor() as i64).min(width as i64 - 1);
     let v1 = ((o.y + s).floor() as i64).min(height as i64 - 1);
     let (w, h) = ((u1 - u0 + 1).max(0) as usize, (v1 - v0 + 1).max(0) as usize);
-    let mut mask = Mask::empty(u0, v0, w, h);
+    Mask::empty(u0, v0, w, h)
+}
+
+/// The image pixels whose centres lie in the crop window (clipped to the image), as a mask:
+/// each pixel's probability is the bilinear interpolation of the M×M grid at its heatmap
+/// coordinate (`h = (p − o)·M/S − 0.5`, clamped to the grid), thresholded at 0.5.
+pub fn observed_mask(grid: &[f32], window: &CropWindow, width: usize, height: usize) -> Mask {
+    let m = (grid.len() as f64).sqrt().round() as usize;
+    let o = window.origin_px;
+    let s = window.side_px;
+    let mut mask = window_pixels(window, width, height);
+    let (u0, v0, w, h) = (mask.x0, mask.y0, mask.width, mask.height);
     if m == 0 {
         return mask;
     }

@@ -17,10 +17,11 @@ use std::time::Instant;
 use crate::bag::{BagError, BagOptions, BagReader, BagWriter, Topics};
 use crate::eval::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
 use crate::eval::records::Record;
+use crate::mask::LabelImage;
 use crate::pipeline::{ObjectResult, Pipeline};
 use crate::ros::convert::{
-    compressed_to_rgb, frame_outputs, image_to_rgb, FrameOutputs, GatePolicy, InputDetection,
-    OutputSettings,
+    compressed_to_rgb, frame_outputs, image_to_rgb, labels_from_image, FrameOutputs, GatePolicy,
+    InputDetection, OutputSettings,
 };
 use crate::ros::cooldown::Cooldown;
 use crate::ros::frame::{axis_lengths_mm, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame};
@@ -28,7 +29,7 @@ use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
-use crate::sync::{FrameSync, SyncConfig};
+use crate::sync::{FrameSync, MaskPairing, SyncConfig};
 
 /// Output topic names (the node's, under its namespace `/metapose`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -78,6 +79,9 @@ pub struct ReplayOptions {
     /// Least stamp time between two re-estimation requests for one object, s (as the node's
     /// `reestimate_cooldown_s`).
     pub reestimate_cooldown_s: f64,
+    /// Read an external segmenter's masks from `topics.masks` and pair them with the detections
+    /// of the same stamp (as the node's `masks`).
+    pub masks: bool,
 }
 
 impl ReplayOptions {
@@ -97,6 +101,7 @@ impl Default for ReplayOptions {
             outputs: OutputTopics::default(),
             sync: SyncConfig::default(),
             overlays: true,
+            masks: false,
             symmetries: Symmetries::default(),
             records: true,
             gate: GatePolicy::default(),
@@ -176,8 +181,29 @@ struct Written {
 
 struct ReaderState {
     sync: InputSync,
+    masks: Option<MaskPairing<Detection2DArray, LabelImage>>,
     skipped: BTreeMap<String, u64>,
     dropped_images: BTreeMap<String, u64>,
+}
+
+impl ReaderState {
+    /// Detections the mask pairing released, into the matcher; a missing mask is counted.
+    fn paired(
+        &mut self,
+        ready: Vec<(u64, Detection2DArray, Option<LabelImage>)>,
+    ) -> Vec<InputEvent> {
+        let mut events = Vec::new();
+        for (stamp, d, labels) in ready {
+            if labels.is_none() {
+                bump(&mut self.skipped, "no_mask");
+            }
+            events.extend(
+                self.sync
+                    .push_detections(stamp, (d.header.clone(), d, labels)),
+            );
+        }
+        events
+    }
 }
 
 fn bump(map: &mut BTreeMap<String, u64>, key: &str) {
@@ -185,7 +211,7 @@ fn bump(map: &mut BTreeMap<String, u64>, key: &str) {
 }
 
 /// Reads the bag and feeds the pipeline thread; returns when the bag ends or is damaged.
-fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, tx: &SyncSender<Work>) {
+fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, masks: bool, tx: &SyncSender<Work>) {
     let reader = match BagReader::open(path) {
         Ok(r) => r,
         Err(e) => {
@@ -200,6 +226,7 @@ fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, tx: &SyncSender<Work
     };
     let mut st = ReaderState {
         sync: FrameSync::new(sync),
+        masks: masks.then(|| MaskPairing::new(sync.slop_ns, sync.queue)),
         skipped: BTreeMap::new(),
         dropped_images: BTreeMap::new(),
     };
@@ -237,7 +264,31 @@ fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, tx: &SyncSender<Work
         } else if topic == topics.detections {
             decode_or_skip::<Detection2DArray>(&m, &mut st.skipped).map(|d| {
                 let stamp = d.header.stamp.to_nanos();
-                st.sync.push_detections(stamp, (d.header.clone(), d))
+                match st.masks.as_mut() {
+                    Some(p) => {
+                        let ready = p.push_detections(stamp, d);
+                        st.paired(ready)
+                    }
+                    None => st.sync.push_detections(stamp, (d.header.clone(), d, None)),
+                }
+            })
+        } else if masks && topic == topics.masks {
+            decode_or_skip::<Image>(&m, &mut st.skipped).map(|img| {
+                let stamp = img.header.stamp.to_nanos();
+                match labels_from_image(&img) {
+                    Ok(labels) => {
+                        let ready = st
+                            .masks
+                            .as_mut()
+                            .map_or_else(Vec::new, |p| p.push_mask(stamp, labels));
+                        st.paired(ready)
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "segmenter mask not used");
+                        bump(&mut st.skipped, "bad_mask");
+                        Vec::new()
+                    }
+                }
             })
         } else if topic == topics.ground_truth {
             if let Some(gt) = decode_or_skip::<GroundTruthArray>(&m, &mut st.skipped) {
@@ -255,7 +306,10 @@ fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, tx: &SyncSender<Work
             }
         }
     }
-    for ev in st.sync.flush() {
+    let waiting = st.masks.as_mut().map_or_else(Vec::new, MaskPairing::flush);
+    let mut tail = st.paired(waiting);
+    tail.extend(st.sync.flush());
+    for ev in tail {
         if !forward(ev, &mut st, tx) {
             return;
         }
@@ -342,7 +396,8 @@ pub fn replay(
     let written = std::thread::scope(|s| -> Result<(), ReplayError> {
         let topics = options.topics.clone();
         let sync = options.sync;
-        s.spawn(move || read_bag(input, &topics, sync, &work_tx));
+        let masks = options.masks;
+        s.spawn(move || read_bag(input, &topics, sync, masks, &work_tx));
         let writer = s.spawn(|| write_results(output, &options.outputs, out_rx));
         let run = || -> Result<(), ReplayError> {
             for work in work_rx {

@@ -215,9 +215,105 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
     }
 }
 
+/// Pairs detection arrays with an external segmenter's masks of the same stamp, before
+/// [`FrameSync`]: detections wait for their mask until detections more than the slop newer
+/// arrive (their mask is then taken as lost), masks wait for their detections in a bounded
+/// queue. Only in use when masks are expected.
+#[derive(Debug)]
+pub struct MaskPairing<D, M> {
+    slop_ns: u64,
+    queue: usize,
+    detections: VecDeque<(u64, D)>,
+    masks: VecDeque<(u64, M)>,
+}
+
+impl<D, M> MaskPairing<D, M> {
+    /// An empty pairing; `queue` bounds each side.
+    pub fn new(slop_ns: u64, queue: usize) -> Self {
+        Self {
+            slop_ns,
+            queue: queue.max(1),
+            detections: VecDeque::new(),
+            masks: VecDeque::new(),
+        }
+    }
+
+    /// Adds detections; returns the detections that are ready, with their mask or `None`.
+    pub fn push_detections(&mut self, stamp_ns: u64, dets: D) -> Vec<(u64, D, Option<M>)> {
+        let mut out = self.release_older_than(stamp_ns.saturating_sub(self.slop_ns));
+        if let Some(i) = self.masks.iter().position(|(s, _)| *s == stamp_ns) {
+            let (_, m) = self.masks.remove(i).expect("index from position");
+            out.push((stamp_ns, dets, Some(m)));
+        } else {
+            if self.detections.len() >= self.queue {
+                if let Some((s, d)) = self.detections.pop_front() {
+                    out.push((s, d, None));
+                }
+            }
+            self.detections.push_back((stamp_ns, dets));
+        }
+        out
+    }
+
+    /// Adds a mask; returns the detections it completes (if they were waiting).
+    pub fn push_mask(&mut self, stamp_ns: u64, mask: M) -> Vec<(u64, D, Option<M>)> {
+        if let Some(i) = self.detections.iter().position(|(s, _)| *s == stamp_ns) {
+            let (_, d) = self.detections.remove(i).expect("index from position");
+            return vec![(stamp_ns, d, Some(mask))];
+        }
+        if self.masks.len() >= self.queue {
+            self.masks.pop_front();
+        }
+        self.masks.push_back((stamp_ns, mask));
+        Vec::new()
+    }
+
+    /// Every waiting detection array, without mask (end of a bag, shutdown).
+    pub fn flush(&mut self) -> Vec<(u64, D, Option<M>)> {
+        self.masks.clear();
+        self.detections
+            .drain(..)
+            .map(|(s, d)| (s, d, None))
+            .collect()
+    }
+
+    fn release_older_than(&mut self, stamp_ns: u64) -> Vec<(u64, D, Option<M>)> {
+        let mut out = Vec::new();
+        while self.detections.front().is_some_and(|(s, _)| *s < stamp_ns) {
+            let (s, d) = self.detections.pop_front().expect("front exists");
+            out.push((s, d, None));
+        }
+        self.masks.retain(|(s, _)| *s >= stamp_ns);
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn masks_pair_with_detections_of_their_stamp_in_either_order() {
+        let mut p: MaskPairing<&str, u8> = MaskPairing::new(5, 4);
+        // Mask first, then its detections.
+        assert!(p.push_mask(100, 1).is_empty());
+        assert_eq!(p.push_detections(100, "a"), [(100, "a", Some(1))]);
+        // Detections first, then the mask.
+        assert!(p.push_detections(200, "b").is_empty());
+        assert_eq!(p.push_mask(200, 2), [(200, "b", Some(2))]);
+        // A mask that never comes: released without one when detections > slop newer arrive.
+        assert!(p.push_detections(300, "c").is_empty());
+        assert!(p.push_detections(303, "d").is_empty());
+        assert_eq!(
+            p.push_detections(310, "e"),
+            [(300, "c", None), (303, "d", None)]
+        );
+        assert_eq!(p.flush(), [(310, "e", None)]);
+        // Stale masks do not pair with later detections of another stamp.
+        assert!(p.push_mask(400, 4).is_empty());
+        assert!(p.push_detections(500, "f").is_empty());
+        assert_eq!(p.push_mask(500, 5), [(500, "f", Some(5))]);
+    }
 
     type Ev = SyncEvent<&'static str, u32, &'static str>;
 

@@ -37,6 +37,21 @@ const NODE_INPUTS: [&str; 4] = [
 
 /// Records the node's outputs while `bag` is played into it; returns (node summary, results).
 fn drive(dir: &Path, bag: &Path, node_params: &[&str], rate: &str) -> (serde_json::Value, PathBuf) {
+    drive_topics(dir, bag, node_params, rate, PLAYED)
+}
+
+/// The input topics `drive` plays.
+const PLAYED: &str =
+    "/camera/image_raw,/camera/image_raw/compressed,/camera/camera_info,/detections";
+
+/// As [`drive`], playing `topics` (comma-separated) of the bag.
+fn drive_topics(
+    dir: &Path,
+    bag: &Path,
+    node_params: &[&str],
+    rate: &str,
+    topics: &str,
+) -> (serde_json::Value, PathBuf) {
     let d = domain();
     let recorded = dir.join("recorded.mcap");
     let mut rec = Proc::start(
@@ -78,7 +93,7 @@ fn drive(dir: &Path, bag: &Path, node_params: &[&str], rate: &str) -> (serde_jso
             "--wait-for-subscribers",
             "20",
             "--topics",
-            "/camera/image_raw,/camera/image_raw/compressed,/camera/camera_info,/detections",
+            topics,
         ],
     );
     let played = last_json(&play.success(Duration::from_secs(300)));
@@ -121,6 +136,100 @@ fn node_with_full_answers_like_replay_full() {
         // so that the newest-frame-wins mailbox drops nothing.
         "0.25",
     );
+}
+
+/// An external segmenter's masks over DDS: a bag with label images on /segmentation
+/// (`bag from-bop --masks`) played into the node with `full` and `masks` gives what
+/// `replay --full --masks` gives, every render check using the segmenter's mask.
+#[test]
+fn node_with_segmenter_masks_answers_like_replay() {
+    let dir = tmp("node-masks");
+    let data = dir.join("data");
+    let bag = dir.join("masks.mcap");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    common::metapose(
+        &[
+            "synth",
+            "--out",
+            &s(&data),
+            "--split",
+            "test",
+            "--scenes",
+            "1",
+            "--images-per-scene",
+            "12",
+            "--seed",
+            "9",
+            "--models",
+            "models",
+        ],
+        b"",
+    );
+    common::metapose(
+        &[
+            "bag",
+            "from-bop",
+            "--dataset",
+            &s(&data),
+            "--out",
+            &s(&bag),
+            "--compressed",
+            "--masks",
+        ],
+        b"",
+    );
+    let (summary, recorded) = drive_topics(
+        &dir,
+        &bag,
+        &[
+            "-p",
+            "image_transport:=compressed",
+            "-p",
+            "full:=true",
+            "-p",
+            "detectors:=config/detectors-full",
+            "-p",
+            "masks:=true",
+            "-r",
+            "masks:=/segmentation",
+        ],
+        "0.25",
+        &format!("{PLAYED},/segmentation"),
+    );
+    assert_eq!(summary["received"]["masks"], 12, "{summary}");
+    assert_eq!(summary["frames_scored"], 12, "{summary}");
+    assert_eq!(summary["problems"], serde_json::json!({}), "{summary}");
+    let replayed = dir.join("replayed.mcap");
+    common::metapose(
+        &[
+            "replay",
+            &s(&bag),
+            "--out",
+            &s(&replayed),
+            "--no-overlays",
+            "--full",
+            "--masks",
+            "--detectors",
+            "config/detectors-full",
+        ],
+        b"",
+    );
+    let topic = "/metapose/pose_failures";
+    let mut live = by_stamp(messages::<PoseFailureArray>(&recorded, topic), |m| {
+        &m.header
+    });
+    let offline = by_stamp(messages::<PoseFailureArray>(&replayed, topic), |m| {
+        &m.header
+    });
+    assert_eq!(live.len(), 12);
+    for (stamp, l) in live.iter_mut() {
+        l[0].latency_ms = 0.0;
+        assert_eq!(
+            format!("{:?}", l[0]),
+            format!("{:?}", offline[stamp][0]),
+            "frame {stamp}"
+        );
+    }
 }
 
 fn node_answers_like_replay(name: &str, node_params: &[&str], replay_args: &[&str], rate: &str) {

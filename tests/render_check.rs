@@ -13,7 +13,7 @@ use metapose::geometry::{axis_angle, Pose};
 use metapose::keypoints::{CropRequest, KeypointNetwork, RgbView};
 use metapose::mesh::Mesh;
 use metapose::render::{Instance, Light, Renderer, View};
-use metapose::render_check::{CheckInput, RenderChecker};
+use metapose::render_check::{CheckInput, Observed, RenderChecker};
 use nalgebra::Vector3;
 
 const W: usize = 640;
@@ -107,7 +107,7 @@ fn render_at_the_true_pose_is_consistent_and_a_wrong_pose_is_not() {
                         request,
                         obj_id,
                         pose,
-                        observed_mask: pred.mask.as_deref().unwrap(),
+                        observed: Observed::Grid(pred.mask.as_deref().unwrap()),
                         window: pred.window,
                     },
                 )
@@ -179,4 +179,109 @@ fn a_model_without_masks_is_refused_with_a_reason() {
         )
         .unwrap_err();
     assert!(err.to_string().contains("train/train_mask.py"), "{err}");
+}
+
+/// An external segmenter's masks: `bag from-bop --masks` writes the detections' visible masks
+/// as label images; `replay --full --masks` uses them instead of the mask head for every
+/// render check, and the masks agree with renders at good poses far better than at bad ones.
+#[test]
+fn segmenter_masks_replace_the_mask_head() {
+    let dir = std::env::temp_dir().join(format!("metapose-segmenter-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("data");
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+    common::metapose(
+        &[
+            "synth",
+            "--out",
+            &p(&data),
+            "--split",
+            "test",
+            "--scenes",
+            "1",
+            "--images-per-scene",
+            "6",
+            "--seed",
+            "5",
+            "--models",
+            &p(&common::repo().join("models")),
+        ],
+        b"",
+    );
+    let bag = dir.join("masks.mcap");
+    common::metapose(
+        &[
+            "bag",
+            "from-bop",
+            "--dataset",
+            &p(&data),
+            "--out",
+            &p(&bag),
+            "--compressed",
+            "--masks",
+        ],
+        b"",
+    );
+    let run = |name: &str, extra: &[&str]| -> Vec<serde_json::Value> {
+        let report = dir.join(name);
+        let repo = common::repo();
+        let mut args = vec![
+            "replay".to_string(),
+            p(&bag),
+            "--out".into(),
+            p(&dir.join(format!("{name}.mcap"))),
+            "--no-overlays".into(),
+            "--full".into(),
+            "--model".into(),
+            p(&repo.join("models/keypoints.yaml")),
+            "--meshes".into(),
+            p(&repo.join("models")),
+            "--detectors".into(),
+            p(&repo.join("config/detectors-full")),
+            "--dataset".into(),
+            p(&data),
+            "--report".into(),
+            p(&report),
+        ];
+        args.extend(extra.iter().map(|s| s.to_string()));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        common::metapose(&args, b"");
+        std::fs::read_to_string(report.join("records.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let with = run("segmenter", &["--masks"]);
+    let without = run("head", &[]);
+    let sources = |recs: &[serde_json::Value]| -> Vec<String> {
+        recs.iter()
+            .filter(|r| r["render"].is_object())
+            .map(|r| r["render"]["mask"]["source"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let (s_with, s_without) = (sources(&with), sources(&without));
+    assert!(!s_with.is_empty());
+    assert!(s_with.iter().all(|s| s == "segmenter"), "{s_with:?}");
+    assert!(s_without.iter().all(|s| s == "head"), "{s_without:?}");
+    // Same keypoints and poses either way: only the observed mask differs.
+    assert_eq!(s_with.len(), s_without.len());
+    // With the true visible masks, good poses (< 10°) have a smaller Chamfer distance than
+    // bad ones (> 45°), on average.
+    let mean = |lo: f64, hi: f64| {
+        let v: Vec<f64> = with
+            .iter()
+            .filter(|r| r["render"].is_object())
+            .filter(|r| (lo..hi).contains(&r["rot_err_deg"].as_f64().unwrap()))
+            .map(|r| r["render"]["mask"]["chamfer_px"].as_f64().unwrap())
+            .collect();
+        (v.iter().sum::<f64>() / v.len().max(1) as f64, v.len())
+    };
+    let (good, n_good) = mean(0.0, 10.0);
+    let (bad, n_bad) = mean(45.0, 181.0);
+    eprintln!("segmenter masks: Chamfer {good:.2} px over {n_good} good poses, {bad:.2} px over {n_bad} bad ones");
+    if n_good > 0 && n_bad > 0 {
+        assert!(good < bad, "{good} vs {bad}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -7,7 +7,7 @@ use std::io::Cursor;
 use std::path::Path;
 
 use super::{BagError, BagOptions, BagWriter};
-use crate::bop::boxes::{simulated_boxes, BoxNoise};
+use crate::bop::boxes::{simulated_boxes, BoxNoise, SimulatedBox};
 use crate::bop::{BopDataset, BopError, BopFrame, ReadOptions};
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::geometry_msgs::Pose;
@@ -31,6 +31,9 @@ pub struct Topics {
     pub detections: String,
     /// `metapose_msgs/GroundTruthArray`.
     pub ground_truth: String,
+    /// An external segmenter's instance labels (`sensor_msgs/Image`, mono16; label `i + 1` =
+    /// detection `i` of the same stamp).
+    pub masks: String,
 }
 
 impl Default for Topics {
@@ -41,6 +44,7 @@ impl Default for Topics {
             camera_info: "/camera/camera_info".into(),
             detections: "/detections".into(),
             ground_truth: "/ground_truth".into(),
+            masks: "/segmentation".into(),
         }
     }
 }
@@ -62,6 +66,9 @@ pub struct FromBopOptions {
     pub frame_id: String,
     /// Stop after this many images.
     pub max_images: Option<usize>,
+    /// Also write each image's detections' visible masks (`mask_visib`) as a label image on
+    /// `topics.masks`, as an external segmenter would publish them.
+    pub masks: bool,
 }
 
 impl Default for FromBopOptions {
@@ -74,6 +81,7 @@ impl Default for FromBopOptions {
             period_ns: 100_000_000,
             frame_id: "camera_color_optical_frame".into(),
             max_images: None,
+            masks: false,
         }
     }
 }
@@ -130,10 +138,15 @@ pub fn write_bag(
     let info_ch = bag.channel::<CameraInfo>(&t.camera_info)?;
     let det_ch = bag.channel::<Detection2DArray>(&t.detections)?;
     let gt_ch = bag.channel::<GroundTruthArray>(&t.ground_truth)?;
+    let mask_ch = if options.masks {
+        Some(bag.channel::<Image>(&t.masks)?)
+    } else {
+        None
+    };
     let mut summary = FromBopSummary::default();
     let read = ReadOptions {
         depth: false,
-        masks: false,
+        masks: options.masks,
         scenes: None,
     };
     for (n, frame) in dataset.frames(read).enumerate() {
@@ -156,9 +169,13 @@ pub fn write_bag(
             )?;
         }
         bag.write(info_ch, stamp_ns, &camera_info(&frame, &header))?;
-        let dets = detections(&frame, &header, options.noise.as_ref());
+        let boxes = simulated_boxes(&frame, options.noise.as_ref());
+        let dets = detections(&frame, &header, &boxes);
         summary.detections += dets.detections.len();
         bag.write(det_ch, stamp_ns, &dets)?;
+        if let Some(ch) = mask_ch {
+            bag.write(ch, stamp_ns, &label_image(&frame, &header, &boxes))?;
+        }
         let gt = ground_truth(&frame, &header);
         summary.instances += gt.objects.len();
         bag.write(gt_ch, stamp_ns, &gt)?;
@@ -202,11 +219,38 @@ fn camera_info(frame: &BopFrame, header: &Header) -> CameraInfo {
     }
 }
 
-fn detections(frame: &BopFrame, header: &Header, noise: Option<&BoxNoise>) -> Detection2DArray {
+/// The visible masks of the detections as one mono16 label image: label `i + 1` on the pixels
+/// of detection `i`'s `mask_visib` (masks do not overlap: they are the visible parts).
+fn label_image(frame: &BopFrame, header: &Header, boxes: &[SimulatedBox]) -> Image {
+    let (w, h) = (frame.image.width() as usize, frame.image.height() as usize);
+    let mut labels = vec![0u16; w * h];
+    for (i, b) in boxes.iter().enumerate() {
+        let Some(m) = frame.instances[b.instance].mask_visib.as_ref() else {
+            continue;
+        };
+        let label = u16::try_from(i + 1).unwrap_or(u16::MAX);
+        for (j, px) in m.as_raw().iter().enumerate().take(w * h) {
+            if *px > 0 {
+                labels[j] = label;
+            }
+        }
+    }
+    Image {
+        header: header.clone(),
+        height: h as u32,
+        width: w as u32,
+        encoding: "mono16".into(),
+        is_bigendian: 0,
+        step: 2 * w as u32,
+        data: labels.iter().flat_map(|l| l.to_le_bytes()).collect(),
+    }
+}
+
+fn detections(frame: &BopFrame, header: &Header, boxes: &[SimulatedBox]) -> Detection2DArray {
     Detection2DArray {
         header: header.clone(),
-        detections: simulated_boxes(frame, noise)
-            .into_iter()
+        detections: boxes
+            .iter()
             .map(|b| Detection2D {
                 header: header.clone(),
                 results: vec![ObjectHypothesisWithPose {

@@ -82,6 +82,10 @@ struct FromBopArgs {
     /// JPEG images (sensor_msgs/CompressedImage) instead of raw rgb8.
     #[arg(long)]
     compressed: bool,
+    /// Also write the detections' visible masks as an external segmenter's label images
+    /// (mono16 on /segmentation; label i+1 = detection i).
+    #[arg(long)]
+    masks: bool,
     /// Centre noise of the simulated 2D detector, fraction of the box size (0 = GT boxes).
     #[arg(long, default_value_t = 0.05)]
     box_centre_noise: f64,
@@ -161,6 +165,7 @@ fn from_bop(a: FromBopArgs) -> anyhow::Result<()> {
         }),
         period_ns: (1e9 / a.rate_hz).round() as u64,
         max_images: a.max_images,
+        masks: a.masks,
         ..Default::default()
     };
     let bar = indicatif::ProgressBar::new_spinner().with_style(

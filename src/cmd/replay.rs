@@ -87,6 +87,13 @@ pub struct Args {
     /// Folder of the objects' meshes `obj_<id:06>.ply` (the node's `meshes`).
     #[arg(long, default_value = "models")]
     meshes: PathBuf,
+    /// Read an external segmenter's label images from --masks-topic for `--full` (the node's
+    /// `masks`).
+    #[arg(long)]
+    masks: bool,
+    /// Topic of the segmenter's label images (sensor_msgs/Image mono8/mono16).
+    #[arg(long, default_value = "/segmentation")]
+    masks_topic: String,
 }
 
 /// Runs the replay.
@@ -127,8 +134,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         records: args.report.is_some(),
         gate: args.gate_policy,
         reestimate_cooldown_s: args.reestimate_cooldown,
+        masks: args.masks,
         ..Default::default()
     };
+    options.topics.masks = args.masks_topic.clone();
     options.topics.image = args.image_topic.clone();
     options.topics.image_compressed = args.compressed_topic.clone();
     options.topics.camera_info = args.camera_info_topic.clone();

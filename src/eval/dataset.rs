@@ -266,6 +266,7 @@ fn run_frame(
             },
             camera: &camera,
             detections: &detections,
+            labels: None,
         })
         .map_err(|source| DatasetError::Network {
             scene_id: frame.scene_id,

@@ -13,11 +13,15 @@ use super::mailbox::Mailbox;
 use super::stats::Stats;
 use image::RgbImage;
 
-use crate::ros::convert::{camera_from_info, compressed_to_rgb, image_to_rgb, InputError};
+use crate::mask::LabelImage;
+use crate::ros::convert::{
+    camera_from_info, compressed_to_rgb, image_to_rgb, labels_from_image, InputError,
+};
 use crate::ros::frame::{FrameWork, InputEvent, InputSync};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::std_msgs::Header;
 use crate::ros::msgs::vision_msgs::Detection2DArray;
+use crate::sync::MaskPairing;
 
 /// Work the input side hands to the worker: what to run and when its image arrived.
 pub(super) struct Job {
@@ -31,6 +35,7 @@ pub(super) enum Input {
     Compressed(Box<CompressedImage>),
     Info(Box<CameraInfo>),
     Detections(Box<Detection2DArray>),
+    Masks(Box<Image>),
     Bad(&'static str, String),
 }
 
@@ -40,6 +45,8 @@ pub(super) type InputStream<'a> = Pin<Box<dyn Stream<Item = Input> + 'a>>;
 /// The input side: state it owns while the node runs.
 pub(super) struct Intake {
     pub(super) sync: InputSync,
+    /// Pairs detections with the segmenter's masks (parameter `masks`).
+    pub(super) masks: Option<MaskPairing<Detection2DArray, LabelImage>>,
     pub(super) mailbox: Arc<Mailbox<Job, Job>>,
     pub(super) received_at: BTreeMap<u64, Instant>,
     pub(super) stats: Stats,
@@ -140,9 +147,64 @@ impl Intake {
             Input::Detections(d) => {
                 self.stats.received("detections");
                 let stamp = d.header.stamp.to_nanos();
-                self.sync.push_detections(stamp, (d.header.clone(), *d))
+                match self.masks.as_mut() {
+                    Some(p) => {
+                        let ready = p.push_detections(stamp, *d);
+                        self.paired(ready)
+                    }
+                    None => self
+                        .sync
+                        .push_detections(stamp, (d.header.clone(), *d, None)),
+                }
+            }
+            Input::Masks(m) => {
+                self.stats.received("masks");
+                let stamp = m.header.stamp.to_nanos();
+                match (labels_from_image(&m), self.masks.as_mut()) {
+                    (Ok(labels), Some(p)) => {
+                        let ready = p.push_mask(stamp, labels);
+                        self.paired(ready)
+                    }
+                    (Err(e), _) => {
+                        self.stats
+                            .problem("bad_mask", &format!("mask not used: {e}"));
+                        Vec::new()
+                    }
+                    (Ok(_), None) => Vec::new(),
+                }
             }
         };
         self.submit(events);
+    }
+
+    /// Detections the mask pairing released, into the matcher; a missing mask is counted (the
+    /// mask head stands in).
+    fn paired(
+        &mut self,
+        ready: Vec<(u64, Detection2DArray, Option<LabelImage>)>,
+    ) -> Vec<InputEvent> {
+        let mut events = Vec::new();
+        for (stamp, d, labels) in ready {
+            if labels.is_none() {
+                self.stats.problem(
+                    "no_mask",
+                    "no segmenter mask arrived for these detections; the mask head stands in",
+                );
+            }
+            events.extend(
+                self.sync
+                    .push_detections(stamp, (d.header.clone(), d, labels)),
+            );
+        }
+        events
+    }
+
+    /// At shutdown: detections still waiting for a mask go on without one.
+    pub(super) fn flush_masks(&mut self) {
+        if let Some(p) = self.masks.as_mut() {
+            let ready = p.flush();
+            let events = self.paired(ready);
+            self.submit(events);
+        }
     }
 }

@@ -33,7 +33,7 @@ use crate::ros::dds::{self, resolve_name, DdsOptions};
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::vision_msgs::Detection2DArray;
-use crate::sync::{FrameSync, SyncConfig};
+use crate::sync::{FrameSync, MaskPairing, SyncConfig};
 use intake::{Input, InputStream, Intake};
 use mailbox::Mailbox;
 use params::{ImageTransport, NodeParams, RosArgs};
@@ -251,6 +251,15 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
         &setup.topic("detections"),
         input_qos.clone(),
     )?;
+    let mask_sub = if p.masks {
+        Some(dds::subscription::<Image>(
+            &mut node,
+            &setup.topic("masks"),
+            input_qos.clone(),
+        )?)
+    } else {
+        None
+    };
     let out = Outputs {
         failures: dds::publisher(
             &mut node,
@@ -302,6 +311,12 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
             Err(e) => Input::Bad("image", e.to_string()),
         })));
     }
+    if let Some(s) = &mask_sub {
+        streams.push(Box::pin(s.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Masks(Box::new(m)),
+            Err(e) => Input::Bad("masks", e.to_string()),
+        })));
+    }
     let mut inputs = select_all(streams);
 
     let mailbox = Arc::new(Mailbox::new(256));
@@ -317,6 +332,9 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
             max_info_age_ns: (p.max_camera_info_age_ms * 1e6).round() as u64,
             queue: p.sync_queue,
         }),
+        masks: p
+            .masks
+            .then(|| MaskPairing::new((p.slop_ms * 1e6).round() as u64, p.sync_queue)),
         mailbox: mailbox.clone(),
         received_at: BTreeMap::new(),
         stats: Stats::new(),
@@ -332,6 +350,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
         },
         camera_info = %setup.topic("camera_info"),
         detections = %setup.topic("detections"),
+        masks = %if p.masks { setup.topic("masks") } else { "off".into() },
         outputs = %setup.topic("~/pose_failures"),
         "metapose node running"
     );
@@ -357,6 +376,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
         }
     }
     tracing::info!("stopping: flushing pending inputs and the frame in flight");
+    intake.flush_masks();
     let pending = intake.sync.flush();
     intake.submit(pending);
     mailbox.close();

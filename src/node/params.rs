@@ -160,6 +160,10 @@ pub struct NodeParams {
     pub full: bool,
     /// Folder of the objects' BOP meshes `obj_<id:06>.ply`, mm (`meshes`; for `full`).
     pub meshes: PathBuf,
+    /// Subscribe `masks` (an external segmenter's instance label image, `sensor_msgs/Image`
+    /// mono8/mono16, label `i + 1` = detection `i` of the same stamp) and use it for `full`
+    /// instead of the mask head (`masks`).
+    pub masks: bool,
     /// Least time between two re-estimation requests for one object, s, by image stamp
     /// (`reestimate_cooldown_s`; 0 = every failure).
     pub reestimate_cooldown_s: f64,
@@ -196,6 +200,7 @@ impl Default for NodeParams {
             overlay: false,
             full: false,
             meshes: "models".into(),
+            masks: false,
             reestimate_cooldown_s: 1.0,
             diagnostics_period_s: 1.0,
             loopback_only: false,
@@ -290,6 +295,7 @@ impl NodeParams {
             "overlay" => self.overlay = boolean(name, v)?,
             "full" => self.full = boolean(name, v)?,
             "meshes" => self.meshes = text(name, v)?.into(),
+            "masks" => self.masks = boolean(name, v)?,
             "reestimate_cooldown_s" => self.reestimate_cooldown_s = non_negative(name, v)?,
             "diagnostics_period_s" => {
                 self.diagnostics_period_s = non_negative(name, v)?.max(0.05);

@@ -16,6 +16,7 @@ use super::msgs::vision_msgs::{
     ObjectHypothesis, ObjectHypothesisWithPose,
 };
 use crate::camera::{Camera, CameraError, CameraInfoModel};
+use crate::mask::LabelImage;
 
 /// Why an input message could not be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -63,6 +64,59 @@ impl InputError {
             InputError::Camera(_) => "bad_camera_info",
         }
     }
+}
+
+/// An external segmenter's instance label image (`mono8`/`8UC1` or `mono16`/`16UC1`, either
+/// endianness as `is_bigendian` says): pixel value `v > 0` = detection `v − 1` of the detection
+/// array with the same stamp.
+///
+/// # Errors
+/// [`InputError::Encoding`] or [`InputError::Size`].
+pub fn labels_from_image(msg: &Image) -> Result<LabelImage, InputError> {
+    let bytes: usize = match msg.encoding.as_str() {
+        "mono8" | "8UC1" => 1,
+        "mono16" | "16UC1" => 2,
+        _ => {
+            return Err(InputError::Encoding {
+                encoding: msg.encoding.clone(),
+            })
+        }
+    };
+    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
+    let row = w * bytes;
+    let needed = if h == 0 {
+        0
+    } else {
+        (h - 1) as u64 * step as u64 + row as u64
+    };
+    if w == 0 || h == 0 || step < row || (msg.data.len() as u64) < needed {
+        return Err(InputError::Size {
+            width: msg.width,
+            height: msg.height,
+            step: msg.step,
+            needed: needed.max(row as u64 * h as u64),
+            len: msg.data.len(),
+        });
+    }
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        let src = &msg.data[y * step..y * step + row];
+        match bytes {
+            1 => data.extend(src.iter().map(|&b| u16::from(b))),
+            _ => data.extend(src.chunks_exact(2).map(|b| {
+                if msg.is_bigendian != 0 {
+                    u16::from_be_bytes([b[0], b[1]])
+                } else {
+                    u16::from_le_bytes([b[0], b[1]])
+                }
+            })),
+        }
+    }
+    Ok(LabelImage {
+        width: w,
+        height: h,
+        data,
+    })
 }
 
 /// An image message as 8-bit RGB (rgb8, bgr8, mono8, rgba8, bgra8; rows may be padded).
@@ -341,6 +395,27 @@ mod tests {
             data,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn label_images_decode_in_both_depths_and_byte_orders() {
+        // 2x2 mono16 little endian with 2 bytes of row padding: labels 1, 258 / 0, 3.
+        let le = img("mono16", 2, 2, 6, vec![1, 0, 2, 1, 0, 0, 0, 0, 3, 0, 0, 0]);
+        assert_eq!(labels_from_image(&le).unwrap().data, [1, 258, 0, 3]);
+        let mut be = img("16UC1", 1, 2, 2, vec![1, 2, 0, 3]);
+        be.is_bigendian = 1;
+        assert_eq!(labels_from_image(&be).unwrap().data, [258, 3]);
+        let m8 = img("mono8", 3, 1, 3, vec![0, 7, 255]);
+        let l = labels_from_image(&m8).unwrap();
+        assert_eq!((l.width, l.height, l.data), (3, 1, vec![0, 7, 255]));
+        assert!(matches!(
+            labels_from_image(&img("rgb8", 1, 1, 3, vec![0; 3])),
+            Err(InputError::Encoding { .. })
+        ));
+        assert!(matches!(
+            labels_from_image(&img("mono16", 2, 2, 4, vec![0; 6])),
+            Err(InputError::Size { .. })
+        ));
     }
 
     #[test]

@@ -16,14 +16,16 @@ use super::msgs::vision_msgs::Detection2DArray;
 use crate::camera::Camera;
 use crate::geometry::Pose;
 use crate::keypoints::{ModelCard, NetworkError, RgbView};
+use crate::mask::LabelImage;
 use crate::overlay::{self, OverlayObject};
 use crate::pipeline::{Frame, ObjectResult, Pipeline, Status};
 use crate::sync::{FrameSync, SyncEvent};
 
 /// A decoded image (or why it could not be decoded) with its header.
 pub type ImageIn = (Header, Result<RgbImage, String>);
-/// A detection array with its header.
-pub type DetectionsIn = (Header, Detection2DArray);
+/// A detection array with its header and, when an external segmenter runs, its instance
+/// labels (`mask::LabelImage`: label `i + 1` = detection `i`).
+pub type DetectionsIn = (Header, Detection2DArray, Option<LabelImage>);
 /// The stamp matcher over ROS inputs.
 pub type InputSync = FrameSync<ImageIn, CameraInfo, DetectionsIn>;
 /// A matcher event over ROS inputs.
@@ -42,6 +44,8 @@ pub enum FrameWork {
         camera: Camera,
         /// The detections, input order.
         detections: Vec<InputDetection>,
+        /// The segmenter's labels for the detections, when given.
+        labels: Option<LabelImage>,
     },
     /// Detections that cannot be scored (no image, bad image, no or bad camera info, dropped).
     Unscorable {
@@ -62,7 +66,7 @@ impl FrameWork {
             SyncEvent::Frame {
                 image: (header, rgb),
                 info,
-                detections: (_, dets),
+                detections: (_, dets, labels),
                 ..
             } => {
                 let detections = detections_from_msg(&dets);
@@ -72,6 +76,7 @@ impl FrameWork {
                         image,
                         camera,
                         detections,
+                        labels,
                     },
                     (Err(why), _) => {
                         tracing::warn!(%why, "image could not be used");
@@ -92,7 +97,7 @@ impl FrameWork {
                 })
             }
             SyncEvent::NoCameraInfo {
-                detections: (header, dets),
+                detections: (header, dets, _),
                 ..
             } => Ok(FrameWork::Unscorable {
                 header,
@@ -100,7 +105,7 @@ impl FrameWork {
                 status: Status::BadInput("no_camera_info: no camera info near this stamp".into()),
             }),
             SyncEvent::Dropped {
-                detections: Some((header, dets)),
+                detections: Some((header, dets, _)),
                 reason,
                 ..
             } => Ok(FrameWork::unscorable(
@@ -177,6 +182,7 @@ impl FrameWork {
                 image,
                 camera,
                 detections,
+                labels,
             } => {
                 let boxes: Vec<_> = detections.iter().map(|d| d.detection.clone()).collect();
                 let (w, h) = (image.width() as usize, image.height() as usize);
@@ -189,6 +195,7 @@ impl FrameWork {
                     },
                     camera: &camera,
                     detections: &boxes,
+                    labels: labels.as_ref(),
                 });
                 let results = match results {
                     Ok(r) => r,
