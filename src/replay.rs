@@ -24,7 +24,9 @@ use crate::ros::convert::{
     InputDetection, OutputSettings,
 };
 use crate::ros::cooldown::Cooldown;
-use crate::ros::frame::{axis_lengths_mm, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame};
+use crate::ros::frame::{
+    axis_lengths_mm, push_paired, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame,
+};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
@@ -192,17 +194,8 @@ impl ReaderState {
         &mut self,
         ready: Vec<(u64, Detection2DArray, Option<LabelImage>)>,
     ) -> Vec<InputEvent> {
-        let mut events = Vec::new();
-        for (stamp, d, labels) in ready {
-            if labels.is_none() {
-                bump(&mut self.skipped, "no_mask");
-            }
-            events.extend(
-                self.sync
-                    .push_detections(stamp, (d.header.clone(), d, labels)),
-            );
-        }
-        events
+        let skipped = &mut self.skipped;
+        push_paired(&mut self.sync, ready, || bump(skipped, "no_mask"))
     }
 }
 

@@ -17,7 +17,7 @@ use crate::mask::LabelImage;
 use crate::ros::convert::{
     camera_from_info, compressed_to_rgb, image_to_rgb, labels_from_image, InputError,
 };
-use crate::ros::frame::{FrameWork, InputEvent, InputSync};
+use crate::ros::frame::{push_paired, FrameWork, InputEvent, InputSync};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::std_msgs::Header;
 use crate::ros::msgs::vision_msgs::Detection2DArray;
@@ -183,20 +183,13 @@ impl Intake {
         &mut self,
         ready: Vec<(u64, Detection2DArray, Option<LabelImage>)>,
     ) -> Vec<InputEvent> {
-        let mut events = Vec::new();
-        for (stamp, d, labels) in ready {
-            if labels.is_none() {
-                self.stats.problem(
-                    "no_mask",
-                    "no segmenter mask arrived for these detections; the mask head stands in",
-                );
-            }
-            events.extend(
-                self.sync
-                    .push_detections(stamp, (d.header.clone(), d, labels)),
+        let stats = &mut self.stats;
+        push_paired(&mut self.sync, ready, || {
+            stats.problem(
+                "no_mask",
+                "no segmenter mask arrived for these detections; the mask head stands in",
             );
-        }
-        events
+        })
     }
 
     /// At shutdown: detections still waiting for a mask go on without one.

@@ -31,6 +31,24 @@ pub type InputSync = FrameSync<ImageIn, CameraInfo, DetectionsIn>;
 /// A matcher event over ROS inputs.
 pub type InputEvent = SyncEvent<ImageIn, CameraInfo, DetectionsIn>;
 
+/// Detections released by a [`crate::sync::MaskPairing`], with or without their segmenter
+/// labels, into the matcher (node and replay alike); `missing` is called for each array that
+/// goes on without labels.
+pub fn push_paired(
+    sync: &mut InputSync,
+    ready: Vec<(u64, Detection2DArray, Option<LabelImage>)>,
+    mut missing: impl FnMut(),
+) -> Vec<InputEvent> {
+    let mut events = Vec::new();
+    for (stamp, d, labels) in ready {
+        if labels.is_none() {
+            missing();
+        }
+        events.extend(sync.push_detections(stamp, (d.header.clone(), d, labels)));
+    }
+    events
+}
+
 /// What one matcher event asks for.
 #[derive(Debug)]
 pub enum FrameWork {
