@@ -189,6 +189,21 @@ pub fn full_features(
 ) -> Result<Vec<f64>, FeatureError> {
     let mut out = Vec::new();
     render_free_into(input, &mut out)?;
+    extend_with_render_check(input, check, &mut out)?;
+    Ok(out)
+}
+
+/// Appends what [`full_features`] adds to a render-free row already in `out` (from
+/// [`render_free_into`] on the same input), so that a caller holding that row does not compute
+/// it twice. On error `out` is left as it was.
+///
+/// # Errors
+/// As [`full_features`], for the render check's part.
+pub fn extend_with_render_check(
+    input: &FeatureInput<'_>,
+    check: &RenderCheck,
+    out: &mut Vec<f64>,
+) -> Result<(), FeatureError> {
     let k = input.model_keypoints_mm.len();
     if check.keypoints.len() != k {
         return Err(FeatureError::CountMismatch {
@@ -225,7 +240,7 @@ pub fn full_features(
     out.extend(centre);
     out.push(t_z_m * check.mask.chamfer_px);
     out.push(check.mask.coverage);
-    Ok(out)
+    Ok(())
 }
 
 /// The max-confidence baseline's score: u* = max_i (1 − s_i) (higher = more likely failure).
@@ -241,12 +256,10 @@ mod tests {
     use super::*;
     use nalgebra::Matrix3;
 
-    /// A constructed 4-keypoint case computed by hand.
-    #[test]
-    fn hand_computed_four_keypoints() {
+    /// Identity rotation, object 2 m away: a model point (X, Y, 0) mm projects to
+    /// (320 + X/4, 240 + Y/4) px; four model keypoints on a 40 mm square.
+    fn four_keypoint_case() -> (Intrinsics, Pose, [Vector3<f64>; 4]) {
         let k = Intrinsics::from_k(&[500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
-        // Identity rotation, object 2 m away: a model point (X, Y, 0) mm projects to
-        // (320 + X/4, 240 + Y/4) px.
         let pose = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 2000.0));
         let model = [
             Vector3::new(0.0, 0.0, 0.0),
@@ -254,6 +267,13 @@ mod tests {
             Vector3::new(0.0, 40.0, 0.0),
             Vector3::new(40.0, 40.0, 0.0),
         ];
+        (k, pose, model)
+    }
+
+    /// A constructed 4-keypoint case computed by hand.
+    #[test]
+    fn hand_computed_four_keypoints() {
+        let (k, pose, model) = four_keypoint_case();
         // Reprojections: (320, 240), (330, 240), (320, 250), (330, 250).
         // Predictions: keypoint 3 is off by (3, 4) px → d_repr = 2 m · 5 px = 10.
         let pred = [
@@ -296,14 +316,7 @@ mod tests {
 
     #[test]
     fn full_features_by_hand() {
-        let k = Intrinsics::from_k(&[500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
-        let pose = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 2000.0));
-        let model = [
-            Vector3::new(0.0, 0.0, 0.0),
-            Vector3::new(40.0, 0.0, 0.0),
-            Vector3::new(0.0, 40.0, 0.0),
-            Vector3::new(40.0, 40.0, 0.0),
-        ];
+        let (k, pose, model) = four_keypoint_case();
         // Reprojections (320, 240), (330, 240), (320, 250), (330, 250); image keypoints on them
         // except keypoint 1 (+6 px in u); render keypoints on them except keypoint 2 (+3 px in v).
         let pred = [
@@ -340,6 +353,10 @@ mod tests {
         assert_eq!(f.len(), 20 + 4 + 4 + 2);
         let free = render_free(&input).unwrap();
         assert_eq!(f[..20], free[..]);
+        // Extending a render-free row gives the same full row.
+        let mut row = free.clone();
+        extend_with_render_check(&input, &check, &mut row).unwrap();
+        assert_eq!(row, f);
         // d_render = 2 m · (0, 6, 3, 0) px.
         assert_eq!(f[20..24], [0.0, 12.0, 6.0, 0.0]);
         assert_eq!(names[20], "d_render[0]");

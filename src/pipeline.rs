@@ -11,7 +11,7 @@ use nalgebra::{Point2, Vector3};
 use crate::camera::Camera;
 use crate::detector::{DetectorError, DetectorFile};
 #[cfg(feature = "render")]
-use crate::features::full_features;
+use crate::features::extend_with_render_check;
 use crate::features::{render_free_into, FeatureInput, RenderCheck};
 use crate::geometry::Pose;
 use crate::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
@@ -388,16 +388,14 @@ impl Pipeline {
             r.pose = Some(sol.pose);
             r.inliers = sol.inliers;
             let t2 = Instant::now();
-            let feat = render_free_into(
-                &FeatureInput {
-                    intrinsics: &intrinsics,
-                    pose: &sol.pose,
-                    model_keypoints_mm: model,
-                    keypoints_px: &undistorted,
-                    confidences: &pred.confidences,
-                },
-                &mut self.features,
-            );
+            let features_input = FeatureInput {
+                intrinsics: &intrinsics,
+                pose: &sol.pose,
+                model_keypoints_mm: model,
+                keypoints_px: &undistorted,
+                confidences: &pred.confidences,
+            };
+            let feat = render_free_into(&features_input, &mut self.features);
             r.timings.features_us = t2.elapsed().as_secs_f64() * 1e6;
             if let Err(e) = feat {
                 r.status = Status::FeatureFailed(e.to_string());
@@ -427,24 +425,14 @@ impl Pipeline {
                         r.timings.render_us = t.render_us;
                         r.timings.render_keypoints_us = t.network_us;
                         r.timings.mask_us = t.mask_us + head_share_us;
-                        // Meta Pose-Full's detectors read the full feature row.
-                        let full = full_features(
-                            &FeatureInput {
-                                intrinsics: &intrinsics,
-                                pose: &sol.pose,
-                                model_keypoints_mm: model,
-                                keypoints_px: &undistorted,
-                                confidences: &pred.confidences,
-                            },
-                            &check,
-                        );
+                        // Meta Pose-Full's detectors read the full feature row: the render-free
+                        // row already in `self.features`, extended.
+                        let full =
+                            extend_with_render_check(&features_input, &check, &mut self.features);
                         r.render = Some(check);
-                        match full {
-                            Ok(f) => self.features = f,
-                            Err(e) => {
-                                r.status = Status::FeatureFailed(format!("full features: {e}"));
-                                continue;
-                            }
+                        if let Err(e) = full {
+                            r.status = Status::FeatureFailed(format!("full features: {e}"));
+                            continue;
                         }
                     }
                     Err(e) => {

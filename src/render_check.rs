@@ -104,19 +104,14 @@ impl std::fmt::Debug for RenderChecker {
 const MASK_THRESHOLD: f32 = 0.5;
 
 impl RenderChecker {
-    /// Loads `models_dir/obj_<id:06>.ply` for every object of the card and makes a renderer for
-    /// `width × height` images (it adapts to other sizes on the fly).
+    /// Loads `models_dir/obj_<id:06>.ply` for every object of the card and makes a renderer
+    /// (its targets start at 640 × 480 and follow each check's image size).
     ///
     /// # Errors
     /// [`RenderCheckError::Mesh`] for a missing or malformed mesh, [`RenderCheckError::Render`]
     /// when no renderer can be made (install lavapipe: `launch-free-scripts/env-render.sh`).
-    pub fn new(
-        models_dir: &Path,
-        card: &ModelCard,
-        width: u32,
-        height: u32,
-    ) -> Result<Self, RenderCheckError> {
-        let mut renderer = Renderer::new(width, height)?;
+    pub fn new(models_dir: &Path, card: &ModelCard) -> Result<Self, RenderCheckError> {
+        let mut renderer = Renderer::new(640, 480)?;
         let mut meshes = HashMap::new();
         for o in &card.objects {
             let path = models_dir.join(format!("obj_{:06}.ply", o.id));

@@ -72,7 +72,7 @@ fn render_at_the_true_pose_is_consistent_and_a_wrong_pose_is_not() {
     let mut net = KeypointNetwork::load(&card_path, 2).unwrap();
     assert!(net.has_masks(), "the shipped model has a mask output");
     let card = net.card().clone();
-    let mut checker = RenderChecker::new(&common::repo().join("models"), &card, W as u32, H as u32)
+    let mut checker = RenderChecker::new(&common::repo().join("models"), &card)
         .expect("a renderer (env-render.sh)");
     let k = intrinsics();
     for (obj_id, axis) in [(2u32, [0.3, 1.0, 0.2]), (4, [1.0, 0.2, -0.4])] {

@@ -186,7 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         None
     };
     if args.full {
-        let checker = RenderChecker::new(&args.dataset.join("models"), &card, 640, 480)
+        let checker = RenderChecker::new(&args.dataset.join("models"), &card)
             .context("Meta Pose-Full needs a renderer (launch-free-scripts/env-render.sh)")?;
         pipeline.enable_full(checker)?;
     }

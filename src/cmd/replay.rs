@@ -108,7 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
     );
     if args.full {
-        let checker = RenderChecker::new(&args.meshes, &card, 640, 480)
+        let checker = RenderChecker::new(&args.meshes, &card)
             .context("--full needs a renderer (launch-free-scripts/env-render.sh)")?;
         pipeline.enable_full(checker)?;
     }

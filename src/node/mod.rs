@@ -185,7 +185,7 @@ fn render_checker(
     p: &NodeParams,
     card: &crate::keypoints::ModelCard,
 ) -> anyhow::Result<crate::render_check::RenderChecker> {
-    crate::render_check::RenderChecker::new(&p.meshes, card, 640, 480).map_err(|e| {
+    crate::render_check::RenderChecker::new(&p.meshes, card).map_err(|e| {
         anyhow::anyhow!(
             "parameter full: {e} (a renderer needs a GPU or lavapipe: launch-free-scripts/env-render.sh)"
         )

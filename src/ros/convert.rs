@@ -66,6 +66,35 @@ impl InputError {
     }
 }
 
+/// Width, height, step and used bytes per row of an image with `bytes_per_px` bytes per
+/// pixel, checked against its data.
+///
+/// # Errors
+/// [`InputError::Size`] for a zero size, a step shorter than a row, or data shorter than
+/// `step × (height − 1) + row`.
+fn checked_rows(
+    msg: &Image,
+    bytes_per_px: usize,
+) -> Result<(usize, usize, usize, usize), InputError> {
+    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
+    let row = w * bytes_per_px;
+    let needed = if h == 0 {
+        0
+    } else {
+        (h - 1) as u64 * step as u64 + row as u64
+    };
+    if w == 0 || h == 0 || step < row || (msg.data.len() as u64) < needed {
+        return Err(InputError::Size {
+            width: msg.width,
+            height: msg.height,
+            step: msg.step,
+            needed: needed.max(row as u64 * h as u64),
+            len: msg.data.len(),
+        });
+    }
+    Ok((w, h, step, row))
+}
+
 /// An external segmenter's instance label image (`mono8`/`8UC1` or `mono16`/`16UC1`, either
 /// endianness as `is_bigendian` says): pixel value `v > 0` = detection `v − 1` of the detection
 /// array with the same stamp.
@@ -82,22 +111,7 @@ pub fn labels_from_image(msg: &Image) -> Result<LabelImage, InputError> {
             })
         }
     };
-    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
-    let row = w * bytes;
-    let needed = if h == 0 {
-        0
-    } else {
-        (h - 1) as u64 * step as u64 + row as u64
-    };
-    if w == 0 || h == 0 || step < row || (msg.data.len() as u64) < needed {
-        return Err(InputError::Size {
-            width: msg.width,
-            height: msg.height,
-            step: msg.step,
-            needed: needed.max(row as u64 * h as u64),
-            len: msg.data.len(),
-        });
-    }
+    let (w, h, step, row) = checked_rows(msg, bytes)?;
     let mut data = Vec::with_capacity(w * h);
     for y in 0..h {
         let src = &msg.data[y * step..y * step + row];
@@ -134,22 +148,7 @@ pub fn image_to_rgb(msg: &Image) -> Result<RgbImage, InputError> {
             })
         }
     };
-    let (w, h, step) = (msg.width as usize, msg.height as usize, msg.step as usize);
-    let row = w * channels;
-    let needed = if h == 0 {
-        0
-    } else {
-        (h - 1) as u64 * step as u64 + row as u64
-    };
-    if w == 0 || h == 0 || step < row || (msg.data.len() as u64) < needed {
-        return Err(InputError::Size {
-            width: msg.width,
-            height: msg.height,
-            step: msg.step,
-            needed: needed.max(row as u64 * h as u64),
-            len: msg.data.len(),
-        });
-    }
+    let (w, h, step, row) = checked_rows(msg, channels)?;
     let swap = msg.encoding.starts_with("bgr");
     let mut out = Vec::with_capacity(w * h * 3);
     for y in 0..h {
