@@ -109,6 +109,29 @@ pub fn draw(img: &mut RgbImage, camera: &Camera, objects: &[OverlayObject<'_>]) 
     }
 }
 
+/// Quality of the overlay JPEGs (jpeg-encoder uses 4:2:0 chroma below 90).
+pub const JPEG_QUALITY: u8 = 85;
+
+/// Encodes an overlay image as baseline JPEG ([`JPEG_QUALITY`]).
+///
+/// jpeg-encoder (SIMD) rather than image's encoder: overlays run beside inference on the same
+/// cores, and encoding is, with decoding the input, most of the replay's time outside the
+/// network.
+///
+/// # Errors
+/// A message when the image is larger than JPEG allows (65535 px a side) or encoding fails.
+pub fn encode_jpeg(img: &RgbImage) -> Result<Vec<u8>, String> {
+    let (w, h) = (img.width(), img.height());
+    let (Ok(w16), Ok(h16)) = (u16::try_from(w), u16::try_from(h)) else {
+        return Err(format!("{w}x{h} is too large for JPEG"));
+    };
+    let mut data = Vec::new();
+    jpeg_encoder::Encoder::new(&mut data, JPEG_QUALITY)
+        .encode(img.as_raw(), w16, h16, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| e.to_string())?;
+    Ok(data)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -156,5 +179,28 @@ mod tests {
             Point2::new(200.0, 30.0),
             ACCEPTED,
         );
+    }
+
+    #[test]
+    fn overlay_jpeg_decodes_back_to_the_image() {
+        // Flat colour blocks of 16 px (whole 4:2:0 MCUs).
+        let img = RgbImage::from_fn(64, 48, |x, y| match (x / 16 + y / 16) % 3 {
+            0 => ACCEPTED,
+            1 => REJECTED,
+            _ => Rgb([128, 128, 128]),
+        });
+        let data = encode_jpeg(&img).unwrap();
+        assert_eq!(&data[..2], &[0xFF, 0xD8], "JPEG start of image");
+        let back = image::load_from_memory(&data).unwrap().into_rgb8();
+        assert_eq!(back.dimensions(), (64, 48));
+        // Chroma is subsampled and smoothed across block edges, so compare block centres.
+        for (x, y) in [(8, 8), (24, 8), (40, 24), (56, 40)] {
+            let (a, b) = (img.get_pixel(x, y), back.get_pixel(x, y));
+            let worst = a.0.iter().zip(b.0).map(|(p, q)| p.abs_diff(q)).max();
+            assert!(worst <= Some(12), "({x}, {y}): {a:?} became {b:?}");
+        }
+        assert!(encode_jpeg(&RgbImage::new(70_000, 1))
+            .unwrap_err()
+            .contains("too large"));
     }
 }

@@ -173,6 +173,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(mb) = peak_rss_mb() {
         line["peak_rss_mb"] = serde_json::json!(mb);
     }
+    if let Some(cpu) = cpu_s() {
+        line["cpu_s"] = serde_json::json!(cpu);
+    }
     println!("{line}");
     if let Some(dir) = &args.report {
         let mut records = out.records;
@@ -221,4 +224,16 @@ fn peak_rss_mb() -> Option<f64> {
         .parse()
         .ok()?;
     Some(kb / 1024.0)
+}
+
+/// CPU time of this process so far (user + system, every thread), s (Linux `/proc/self/stat`,
+/// in the kernel's fixed 100 Hz user ticks).
+fn cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name: state is field 3, utime 14 and stime 15.
+    let rest = stat.rsplit_once(')')?.1;
+    let mut fields = rest.split_whitespace().skip(11);
+    let utime: f64 = fields.next()?.parse().ok()?;
+    let stime: f64 = fields.next()?.parse().ok()?;
+    Some((utime + stime) / 100.0)
 }

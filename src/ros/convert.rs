@@ -170,7 +170,7 @@ pub fn image_to_rgb(msg: &Image) -> Result<RgbImage, InputError> {
 /// [`InputError::Compressed`] when it does not decode.
 pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<RgbImage, InputError> {
     image::load_from_memory(&msg.data)
-        .map(|img| img.to_rgb8())
+        .map(image::DynamicImage::into_rgb8)
         .map_err(|e| InputError::Compressed {
             format: msg.format.clone(),
             why: e.to_string(),

@@ -360,18 +360,9 @@ impl OverlayJob {
             })
             .collect();
         overlay::draw(&mut self.image, &self.camera, &objects);
-        let mut data = Vec::new();
-        // jpeg-encoder (SIMD) rather than image's encoder: overlays run beside inference on the
-        // same cores, and encoding was most of the replay's time outside the network.
-        let (w, h) = (self.image.width(), self.image.height());
-        let encoded = match (u16::try_from(w), u16::try_from(h)) {
-            (Ok(w), Ok(h)) => jpeg_encoder::Encoder::new(&mut data, 85)
-                .encode(self.image.as_raw(), w, h, jpeg_encoder::ColorType::Rgb)
-                .map_err(|e| e.to_string()),
-            _ => Err(format!("{w}x{h} is too large for JPEG")),
-        };
+        let encoded = overlay::encode_jpeg(&self.image);
         match encoded {
-            Ok(()) => Some(CompressedImage {
+            Ok(data) => Some(CompressedImage {
                 header: self.header,
                 format: "jpeg".into(),
                 data,
