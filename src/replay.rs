@@ -383,7 +383,6 @@ pub fn replay(
     let settings = options.output_settings(pipeline.config().tau_deg);
     let axis_mm = axis_lengths_mm(&card);
     let mut cooldown = Cooldown::new(options.reestimate_cooldown_s);
-    let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
     let mut truths: BTreeMap<u64, GroundTruthArray> = BTreeMap::new();
     let mut pending: BTreeMap<u64, Vec<(Sighting, InputDetection, ObjectResult)>> = BTreeMap::new();
     let written = std::thread::scope(|s| -> Result<(), ReplayError> {
@@ -443,7 +442,7 @@ pub fn replay(
                     &ran.header,
                     &ran.detections,
                     &ran.results,
-                    &names,
+                    &card,
                     &settings,
                     0.0,
                 );

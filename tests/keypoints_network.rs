@@ -289,3 +289,23 @@ fn sha256_hex_of(path: &std::path::Path) -> String {
         .expect("python runs");
     String::from_utf8(out.stdout).unwrap().trim().to_string()
 }
+
+#[test]
+fn shipped_card_carries_each_objects_model_box() {
+    // The trained network's card gives every object's bounding box (the Detection3D box of the
+    // outputs) exactly as BOP models_info.json has it.
+    let card = metapose::keypoints::ModelCard::load(&common::repo().join("models/keypoints.yaml"))
+        .expect("shipped card loads");
+    let info: Value = serde_json::from_str(
+        &std::fs::read_to_string(common::repo().join("models/models_info.json")).unwrap(),
+    )
+    .unwrap();
+    for o in &card.objects {
+        let e = o.extent_mm.unwrap_or_else(|| panic!("{} has no extent_mm", o.name));
+        let m = &info[o.id.to_string()];
+        for (i, axis) in ["x", "y", "z"].iter().enumerate() {
+            assert_eq!(e.min[i], m[format!("min_{axis}")].as_f64().unwrap(), "{}", o.name);
+            assert_eq!(e.size[i], m[format!("size_{axis}")].as_f64().unwrap(), "{}", o.name);
+        }
+    }
+}

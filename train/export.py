@@ -111,6 +111,21 @@ def crop_section(N, M):
     }
 
 
+def model_extent(info, obj_id):
+    """The model's axis-aligned box in its frame, mm, from BOP models_info (min corner, sides)."""
+    m = info[str(obj_id)]
+    return {"min": [float(m["min_x"]), float(m["min_y"]), float(m["min_z"])],
+            "size": [float(m["size_x"]), float(m["size_y"]), float(m["size_z"])]}
+
+
+def models_info(data_root):
+    """BOP models_info.json of the training data (else the repository's models/)."""
+    path = os.path.join(data_root, "models", "models_info.json")
+    if not os.path.exists(path):
+        path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "models", "models_info.json")
+    return json.load(open(path))
+
+
 def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data_note):
     a = ck["args"]
     N, M = a["input_size"], a["heatmap_size"]
@@ -118,6 +133,7 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
     hist = ck["history"]
     best_ep = ck["epoch"] - 1 if ck["step"] == 0 else ck["epoch"]
     val = next((h.get("val") for h in hist if h["epoch"] == best_ep), None)
+    info = models_info(a["data"])
     sha = hashlib.sha256(open(onnx_path, "rb").read()).hexdigest()
     import onnx
     import onnxruntime
@@ -149,7 +165,8 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
         "channels_total": cfg["channels"],
         "objects": [{"id": o.id, "name": o.name, "channel_start": o.channel_start,
                      "channel_count": o.channel_count,
-                     "keypoints_mm": [[float(v) for v in p] for p in o.keypoints_mm]} for o in objects],
+                     "keypoints_mm": [[float(v) for v in p] for p in o.keypoints_mm],
+                     "extent_mm": model_extent(info, o.id)} for o in objects],
         "training": {
             "seed": a["seed"],
             "data": {"path": a["data"], "split": a["split"], "objects_from": obj_src,

@@ -126,6 +126,7 @@ def main(argv=None):
     ap.add_argument("--val-max", type=int, default=400)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init", default="", help="start from this mask_head.pt's weights (e.g. the head of an earlier network)")
     args = ap.parse_args(argv)
     torch.manual_seed(args.seed)
     torch.set_num_threads(args.threads)
@@ -145,6 +146,9 @@ def main(argv=None):
           flush=True)
     x0, _, _ = batch(train[:1], maker, obj_index, rng=np.random.default_rng(0), augment=False)
     head = MaskHead(len(objects), ch=feats(x0).shape[1])
+    if args.init:
+        head.load_state_dict(torch.load(args.init, weights_only=False)["head"])
+        print(f"initialised from {args.init}", flush=True)
     opt = torch.optim.AdamW(head.parameters(), lr=args.lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps, pct_start=0.05)
     rng = np.random.default_rng([args.seed, 11])

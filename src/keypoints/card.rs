@@ -107,6 +107,26 @@ pub struct CardObject {
     pub channel_count: usize,
     /// Keypoints in the model frame, mm, in channel order.
     pub keypoints_mm: Vec<[f64; 3]>,
+    /// The model's axis-aligned bounding box in its own frame (BOP `models_info`), when the
+    /// card carries it (cards written before it existed do not).
+    #[serde(default)]
+    pub extent_mm: Option<ModelExtent>,
+}
+
+/// An axis-aligned box in the model frame, mm (BOP `min_x, min_y, min_z, size_x, …`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+pub struct ModelExtent {
+    /// Least corner, mm.
+    pub min: [f64; 3],
+    /// Side lengths, mm.
+    pub size: [f64; 3],
+}
+
+impl ModelExtent {
+    /// The box's centre in the model frame, mm.
+    pub fn centre(&self) -> Vector3<f64> {
+        Vector3::from(self.min) + Vector3::from(self.size) / 2.0
+    }
 }
 
 impl CardObject {

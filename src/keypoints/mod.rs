@@ -8,7 +8,7 @@ pub mod decode;
 #[cfg(feature = "onnx")]
 pub mod network;
 
-pub use card::{CardError, CardObject, ModelCard};
+pub use card::{CardError, CardObject, ModelCard, ModelExtent};
 pub use crop::{CropError, CropWindow, RgbView};
 pub use decode::{decode_channel, Peak};
 #[cfg(feature = "onnx")]

@@ -34,7 +34,6 @@ pub(super) fn spawn_worker(
         .name("metapose-worker".into())
         .spawn(move || {
             let card = pipeline.network().card().clone();
-            let names = |id: u32| card.object_by_id(id).map(|o| o.name.clone());
             let axis_mm = axis_lengths_mm(&card);
             while let Some(next) = mailbox.take() {
                 let job = match next {
@@ -55,7 +54,7 @@ pub(super) fn spawn_worker(
                     &ran.header,
                     &ran.detections,
                     &ran.results,
-                    &names,
+                    &card,
                     &settings,
                     latency_ms,
                 );

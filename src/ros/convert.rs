@@ -7,7 +7,7 @@
 
 use image::RgbImage;
 
-use super::msgs::geometry_msgs::{Pose, PoseWithCovariance};
+use super::msgs::geometry_msgs::{Point, Pose, PoseWithCovariance, Vector3};
 use super::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
 use super::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use super::msgs::std_msgs::Header;
@@ -16,6 +16,7 @@ use super::msgs::vision_msgs::{
     ObjectHypothesis, ObjectHypothesisWithPose,
 };
 use crate::camera::{Camera, CameraError, CameraInfoModel};
+use crate::keypoints::{ModelCard, ModelExtent};
 use crate::mask::LabelImage;
 
 /// Why an input message could not be used.
@@ -270,13 +271,34 @@ pub struct OutputSettings {
     pub gate: GatePolicy,
 }
 
+/// The model's bounding box `extent` at `pose` (model → camera), camera frame, m.
+pub fn object_box(pose: &crate::geometry::Pose, extent: &ModelExtent) -> BoundingBox3D {
+    let centre_mm = pose.rotation * extent.centre() + pose.translation_mm;
+    let mut center = Pose::from_pose_mm(pose);
+    center.position = Point {
+        x: centre_mm.x / 1000.0,
+        y: centre_mm.y / 1000.0,
+        z: centre_mm.z / 1000.0,
+    };
+    BoundingBox3D {
+        center,
+        size: Vector3 {
+            x: extent.size[0] / 1000.0,
+            y: extent.size[1] / 1000.0,
+            z: extent.size[2] / 1000.0,
+        },
+    }
+}
+
 /// Builds the output messages of one frame from the pipeline's results (same order as
-/// `inputs`). `names` maps a BOP id to the object name; `latency_ms` is image-in to out.
+/// `inputs`). `card` names the objects and gives their extents (each Detection3D's box: the
+/// model's bounding box at the estimated pose, zero-sized when the card has no extent);
+/// `latency_ms` is image-in to out.
 pub fn frame_outputs(
     header: &Header,
     inputs: &[InputDetection],
     results: &[crate::pipeline::ObjectResult],
-    names: &dyn Fn(u32) -> Option<String>,
+    card: &ModelCard,
     settings: &OutputSettings,
     latency_ms: f64,
 ) -> FrameOutputs {
@@ -304,8 +326,10 @@ pub fn frame_outputs(
             (Status::Ok, Some(true)) => PoseFailure::REJECTED,
             _ => PoseFailure::UNSCORED,
         };
-        let name = r.obj_id.and_then(names).unwrap_or_default();
+        let object = r.obj_id.and_then(|id| card.object_by_id(id));
+        let name = object.map(|o| o.name.clone()).unwrap_or_default();
         let pose = r.pose.as_ref().map(Pose::from_pose_mm).unwrap_or_default();
+        let extent = object.and_then(|o| o.extent_mm);
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
         let reason = match &r.status {
             Status::BadBox(s)
@@ -347,9 +371,12 @@ pub fn frame_outputs(
                     ..Default::default()
                 },
             }],
-            bbox: BoundingBox3D {
-                center: pose,
-                ..Default::default()
+            bbox: match (r.pose.as_ref(), extent) {
+                (Some(p), Some(e)) => object_box(p, &e),
+                _ => BoundingBox3D {
+                    center: pose,
+                    ..Default::default()
+                },
             },
             id: input.id.clone(),
         };
@@ -470,5 +497,25 @@ mod tests {
     fn boxes_round_trip_through_centre_and_size() {
         let b = [10.5, 20.0, 30.0, 41.0];
         assert_eq!(BoundingBox2D::from_xywh(b).to_xywh(), b);
+    }
+
+    #[test]
+    fn detection_box_is_the_model_box_at_the_pose() {
+        // A 90° turn about z (model x → camera y), model origin 1 m ahead; the model box spans
+        // x 0..40, y −10..10, z −5..25 mm, so its centre (20, 0, 10) mm lands at (0, 20, 1010).
+        let rotation = nalgebra::Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+        let pose = crate::geometry::Pose::new(rotation, nalgebra::Vector3::new(0.0, 0.0, 1000.0));
+        let extent = ModelExtent {
+            min: [0.0, -10.0, -5.0],
+            size: [40.0, 20.0, 30.0],
+        };
+        let b = object_box(&pose, &extent);
+        let c = &b.center.position;
+        assert!((c.x - 0.0).abs() < 1e-12 && (c.y - 0.020).abs() < 1e-12);
+        assert!((c.z - 1.010).abs() < 1e-12);
+        let (w, z) = (b.center.orientation.w, b.center.orientation.z);
+        let half = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((w - half).abs() < 1e-12 && (z - half).abs() < 1e-12, "{w} {z}");
+        assert_eq!((b.size.x, b.size.y, b.size.z), (0.040, 0.020, 0.030));
     }
 }
