@@ -2,7 +2,7 @@
 # Objects' keypoints are listed in channel order: channel = channel_start + k.
 format: metapose-keypoint-card/1
 model: keypoints.onnx
-onnx_sha256: 04a58716f2bf41045ea2cfe9d7ade90938e5d1d8cae71e4f9f84e31b0f6a0517
+onnx_sha256: 4313895605cc28a9ed9142ffa902fb17eeb6d84f035201ac1afdcc257413ad45
 architecture: 'stacked hourglass lite: 1 stack(s), 128 channels, light stem, bottleneck residuals, depth-3 hourglass at 32x32;
   740620 parameters; the ONNX graph outputs the last stack'
 input:
@@ -192,9 +192,9 @@ objects:
 training:
   seed: 2026
   data:
-    path: /tmp/kp-data
+    path: /tmp/testbed
     split: train
-    objects_from: /tmp/kp-data/models/keypoints.yaml
+    objects_from: /tmp/testbed/models/keypoints.yaml
     instances: 23731
     train_instances: 21127
     val_instances: 2604
@@ -207,15 +207,15 @@ training:
       no_rgb: 0
     synth_command: metapose synth --out /tmp/testbed --split train --scenes 200 --images-per-scene 25 --seed 2000 --models
       models
-    note: 'snapshot copy (rgb, mask_visib, depth, JSON) of /tmp/testbed/train made by SYNTH_CMD (5000 images, 24581 instances).
-      Two stages: kp1s (train/kp1s.sh, 15 x 4000 crops from random init) then kp2 (train/kp2.sh, 22 x 8000 crops from kp1s''s
-      last weights, fresh schedule)'
-  epochs: 22
-  steps_per_epoch: 500
+    note: '/tmp/testbed/train made by SYNTH_CMD (5000 images). Three stages: kp1s (15 x 4000 crops from random init), kp2
+      (22 x 8000 crops from kp1s), kp3 (35 x 10000 crops from kp2''s last weights, fresh schedule; the first 14 epochs under a 100-epoch
+      cosine, see train/kp3.sh)'
+  epochs: 35
+  steps_per_epoch: 625
   batch: 16
-  crops_seen: 152000
-  checkpoint_epoch: 18
-  optimiser: AdamW lr 0.001 wd 0.0001, warmup 100 steps, cosine
+  crops_seen: 330000
+  checkpoint_epoch: 32
+  optimiser: AdamW lr 0.001 wd 0.0001, warmup 200 steps, cosine
   loss: MSE on the channels of the crop's object only, pixels with target > 0.1 weighted 1 + 10.0, summed over the 1 stack(s)
   precision: bf16 autocast, channels_last
   augmentation: 'detector-like box noise on bbox_visib (centre N(0, 0.07 size), size x exp(N(0, 0.08)) clipped +-15 %, +-5
@@ -223,42 +223,42 @@ training:
     colour jitter, gamma, noise, blur'
 metrics_val:
   gt_box:
-    pck5: 0.326650628174285
-    pck5_visible: 0.4541372674791533
-    pck5_occluded: 0.23556370302474794
-    mean_px: 25.21405758463394
-    median_px: 11.979957432163884
-    mean_px_visible: 17.693412136822328
-    conf_visible: 0.5222548508659397
-    conf_occluded: 0.4529379224908341
+    pck5: 0.4242181234963913
+    pck5_visible: 0.6016677357280308
+    pck5_occluded: 0.29743354720439963
+    mean_px: 19.78877172368646
+    median_px: 7.412707021432151
+    mean_px_visible: 12.591227580593971
+    conf_visible: 0.5996933130211675
+    conf_occluded: 0.49618807197381987
     n_keypoints: 3741
     n_visible: 1559
     pck5_by_occlusion:
-      0-20: 0.39456066945606694
-      20-40: 0.25150602409638556
-      40-60: 0.1896551724137931
-      60-80: 0.1450381679389313
-      80-100: 0.1038961038961039
+      0-20: 0.5142259414225941
+      20-40: 0.3463855421686747
+      40-60: 0.22988505747126436
+      60-80: 0.16030534351145037
+      80-100: 0.07792207792207792
   noisy_box:
-    pck5: 0.30339481422079656
-    pck5_visible: 0.4323284156510584
-    pck5_occluded: 0.21127406049495875
-    mean_px: 26.004913843737217
-    median_px: 12.788675112547065
-    mean_px_visible: 18.451233122880044
-    conf_visible: 0.5073220263389994
-    conf_occluded: 0.438161260812901
+    pck5: 0.3913392141138733
+    pck5_visible: 0.5593329057087877
+    pck5_occluded: 0.27131072410632445
+    mean_px: 20.84457452802794
+    median_px: 8.731939445759936
+    mean_px_visible: 13.607281966426541
+    conf_visible: 0.5855312775617383
+    conf_occluded: 0.4832781574028987
     n_keypoints: 3741
     n_visible: 1559
     pck5_by_occlusion:
-      0-20: 0.36359832635983264
-      20-40: 0.24849397590361447
-      40-60: 0.1781609195402299
-      60-80: 0.11450381679389313
+      0-20: 0.4711297071129707
+      20-40: 0.3192771084337349
+      40-60: 0.22413793103448276
+      60-80: 0.14885496183206107
       80-100: 0.11688311688311688
   n_instances: 400
 onnx_check:
-  max_abs_diff_vs_torch: 9.5367431640625e-07
+  max_abs_diff_vs_torch: 3.159046173095703e-06
   bytes: 2997168
   input_shape:
   - batch
@@ -276,10 +276,10 @@ versions:
   onnxruntime: 1.32.0
   opset: 17
   exporter: torch.onnx.export(dynamo=False)
-date: '2026-12-14T06:03:18Z'
+date: '2026-12-15T11:53:43Z'
 mask_output:
   model: mask_head.onnx
-  model_sha256: 8fb04c893f469fe7476319ae931bb67fb883224c1cddb73acd8765b2741915b1
+  model_sha256: c6dfd1df33dbc60cb28d580e94cd89802e7a0af6e16cd3b1e2187e81fd9f0a05
   features: /net/feats.0/feats.0.3/Relu_output_0
   features_input: features
   name: masks
@@ -293,17 +293,17 @@ mask_output:
   head: 2 x (3x3 conv 128->64, ReLU), 1x1 conv -> 8, sigmoid, on the keypoint graph's output `features` (the input of its
     heatmap head; frozen keypoint network)
   training:
-    data: '/tmp/testbed (train), 6555 instances; validation: scenes [56, 57, 58, 59] (400 instances)'
+    data: '/tmp/testbed (train), 23352 instances; validation: scenes [196, 197, 198, 199] (379 instances)'
     target: BOP mask_visib resampled onto the crop's heatmap grid (visible share of each cell)
     loss: binary cross-entropy on the crop's object's channel
-    steps: 1200
+    steps: 600
     batch: 32
     lr: 0.003
     seed: 0
     val:
-      bce: 0.13304818391799927
-      iou: 0.8415300993093302
+      bce: 0.11363300232899849
+      iou: 0.8423908776888052
   check:
     heatmaps_max_abs_diff_vs_shipped: 0.0
     masks_max_abs_diff_vs_torch: 1.7881393432617188e-07
-  date: '2026-12-15T08:12:06Z'
+  date: '2026-12-15T12:01:07Z'

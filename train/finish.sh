@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # After a run: export its best checkpoint to models/keypoints.onnx, write models/keypoints.yaml,
-# and remake the Rust-vs-Python fixture tests/fixtures/keypoints_model/.
+# and remake the Rust-vs-Python fixture tests/fixtures/keypoints_model/ (train/fixture.sh).
 #   RUN=train/runs/NAME train/finish.sh
 # Environment: RUN (required), DATA (/tmp/testbed), FIXTURE_SPLIT (test), CKPT (best), SYNTH_CMD.
 set -euo pipefail
@@ -8,28 +8,7 @@ cd "$(dirname "$0")/.."
 PY=${PY:-/work/trainvenv/bin/python}
 : "${RUN:?set RUN=train/runs/NAME}"
 DATA=${DATA:-/tmp/testbed}
-# Fixture crop: from the protocol test split when there is one (FIXTURE_DATA, default /tmp/testbed).
-FDATA=${FIXTURE_DATA:-/tmp/testbed}
-SPLIT=${FIXTURE_SPLIT:-test}
-[ -d "$FDATA/$SPLIT" ] || { FDATA=$DATA; SPLIT=train; }
 export OMP_WAIT_POLICY=PASSIVE
 nice -n 5 "$PY" train/export.py --run "$RUN" --ckpt "${CKPT:-best}" --onnx models/keypoints.onnx \
   --card models/keypoints.yaml ${SYNTH_CMD:+--synth-command "$SYNTH_CMD"} ${DATA_NOTE:+--data-note "$DATA_NOTE"}
-rm -rf tests/fixtures/keypoints_model
-nice -n 5 "$PY" train/reference_heatmaps.py --model models/keypoints.onnx --card models/keypoints.yaml \
-  --dataset "$FDATA" --split "$SPLIT" --cut --out tests/fixtures/keypoints_model
-cat > tests/fixtures/keypoints_model/README.md <<EOR
-# Keypoint network fixture (Rust ort vs Python onnxruntime)
-
-Made by \`train/finish.sh\` (\`train/reference_heatmaps.py --cut\`) from models/keypoints.onnx
-(sha256 in meta.json; remake the fixture whenever the model changes).
-
-- \`source.png\`: the image the crop is taken from (a cut-out of a $SPLIT image of $FDATA; the box in
-  meta.json is in its coordinates, the original box and offset under meta.source).
-- \`crop_rgb.npy\`: 128x128x3 float32, the bilinear resampled 0..255 values (crop rule of the card).
-- \`crop_input.npy\`: 1x3x128x128 float32, the exact network input (normalised, NCHW, RGB).
-- \`heatmaps_ref.npy\`: 1xCx32x32 float32, Python onnxruntime's output for that input.
-- \`meta.json\`: box, crop origin/side, object and channel range, decoded keypoints (u, v, s) in
-  source.png pixels.
-EOR
-du -sh tests/fixtures/keypoints_model
+train/fixture.sh
