@@ -301,11 +301,23 @@ fn shipped_card_carries_each_objects_model_box() {
     )
     .unwrap();
     for o in &card.objects {
-        let e = o.extent_mm.unwrap_or_else(|| panic!("{} has no extent_mm", o.name));
+        let e = o
+            .extent_mm
+            .unwrap_or_else(|| panic!("{} has no extent_mm", o.name));
         let m = &info[o.id.to_string()];
         for (i, axis) in ["x", "y", "z"].iter().enumerate() {
-            assert_eq!(e.min[i], m[format!("min_{axis}")].as_f64().unwrap(), "{}", o.name);
-            assert_eq!(e.size[i], m[format!("size_{axis}")].as_f64().unwrap(), "{}", o.name);
+            assert_eq!(
+                e.min[i],
+                m[format!("min_{axis}")].as_f64().unwrap(),
+                "{}",
+                o.name
+            );
+            assert_eq!(
+                e.size[i],
+                m[format!("size_{axis}")].as_f64().unwrap(),
+                "{}",
+                o.name
+            );
         }
     }
 }

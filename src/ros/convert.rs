@@ -515,7 +515,10 @@ mod tests {
         assert!((c.z - 1.010).abs() < 1e-12);
         let (w, z) = (b.center.orientation.w, b.center.orientation.z);
         let half = std::f64::consts::FRAC_1_SQRT_2;
-        assert!((w - half).abs() < 1e-12 && (z - half).abs() < 1e-12, "{w} {z}");
+        assert!(
+            (w - half).abs() < 1e-12 && (z - half).abs() < 1e-12,
+            "{w} {z}"
+        );
         assert_eq!((b.size.x, b.size.y, b.size.z), (0.040, 0.020, 0.030));
     }
 }
