@@ -19,6 +19,7 @@ use std::time::Instant;
 
 use metapose::bag::{BagOptions, BagReader, BagWriter};
 use metapose::keypoints::{CropRequest, KeypointNetwork, RgbView};
+use metapose::process_stats::cpu_seconds;
 use metapose::ros::convert::{compressed_to_rgb, detections_from_msg, image_to_rgb};
 use metapose::ros::msgs::metapose_msgs::GroundTruthArray;
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
@@ -106,18 +107,6 @@ fn replay(bag: &Path, out: &Path, extra: &[&str]) -> Value {
     serde_json::from_str(String::from_utf8_lossy(&run.stdout).trim()).unwrap()
 }
 
-/// CPU time of this process (user + system), s.
-fn cpu_s() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap();
-    let f: Vec<&str> = stat
-        .rsplit_once(')')
-        .unwrap()
-        .1
-        .split_whitespace()
-        .collect();
-    (f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap()) / 100.0
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -174,7 +163,7 @@ fn frames(bag: &Path, net: &KeypointNetwork) -> Frames {
 
 /// The network alone over every frame's crops: (wall s, CPU s).
 fn network_alone(net: &mut KeypointNetwork, f: &Frames) -> (f64, f64) {
-    let (t, c) = (Instant::now(), cpu_s());
+    let (t, c) = (Instant::now(), cpu_seconds().expect("Linux /proc"));
     for (img, crops) in f.images.iter().zip(&f.crops) {
         let view = RgbView {
             width: img.width() as usize,
@@ -184,7 +173,10 @@ fn network_alone(net: &mut KeypointNetwork, f: &Frames) -> (f64, f64) {
         };
         net.predict(&view, crops).unwrap();
     }
-    (t.elapsed().as_secs_f64(), cpu_s() - c)
+    (
+        t.elapsed().as_secs_f64(),
+        cpu_seconds().expect("Linux /proc") - c,
+    )
 }
 
 fn main() {

@@ -30,6 +30,7 @@ pub mod overlay;
 #[cfg(feature = "onnx")]
 pub mod pipeline;
 pub mod pnp;
+pub mod process_stats;
 #[cfg(feature = "render")]
 pub mod render;
 #[cfg(all(feature = "render", feature = "onnx"))]

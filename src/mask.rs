@@ -87,6 +87,12 @@ pub struct LabelImage {
 }
 
 impl LabelImage {
+    /// The label of detection `index` (its position in the detection array): `index + 1`
+    /// (0 is background; indices past `u16::MAX − 1` share the last label).
+    pub fn label_of(index: usize) -> u16 {
+        u16::try_from(index + 1).unwrap_or(u16::MAX)
+    }
+
     /// The mask of label `value` over the image window of columns `[x0, x0 + width)` and rows
     /// `[y0, y0 + height)` (clipped reads: outside the label image is background).
     pub fn mask(&self, value: u16, x0: i64, y0: i64, width: usize, height: usize) -> Mask {
@@ -194,6 +200,13 @@ mod tests {
             }
         }
         m
+    }
+
+    #[test]
+    fn detection_labels_start_at_one() {
+        assert_eq!(LabelImage::label_of(0), 1);
+        assert_eq!(LabelImage::label_of(65_534), u16::MAX);
+        assert_eq!(LabelImage::label_of(70_000), u16::MAX);
     }
 
     #[test]

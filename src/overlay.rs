@@ -115,8 +115,8 @@ pub const JPEG_QUALITY: u8 = 85;
 /// Encodes an overlay image as baseline JPEG ([`JPEG_QUALITY`]).
 ///
 /// jpeg-encoder (SIMD) rather than image's encoder: overlays run beside inference on the same
-/// cores, and encoding is, with decoding the input, most of the replay's time outside the
-/// network.
+/// cores, and encoding is, with decoding the input, the largest single cost of the replay
+/// outside the network (`cargo bench --bench replay` prints both per frame).
 ///
 /// # Errors
 /// A message when the image is larger than JPEG allows (65535 px a side) or encoding fails.

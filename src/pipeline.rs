@@ -406,7 +406,7 @@ impl Pipeline {
                 use crate::render_check::Observed;
                 let observed = match frame.labels {
                     Some(l) if l.width == frame.image.width && l.height == frame.image.height => {
-                        Observed::Labels(l, u16::try_from(i + 1).unwrap_or(u16::MAX))
+                        Observed::Labels(l, LabelImage::label_of(i))
                     }
                     _ => Observed::Grid(grid),
                 };

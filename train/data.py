@@ -31,6 +31,14 @@ class ObjectSpec:
         return len(self.keypoints_mm)
 
 
+def models_info(data_root, fallback_dir="/work/main/models"):
+    """BOP models_info.json of DATA/models (else the one in fallback_dir, the repository's)."""
+    path = os.path.join(data_root, "models", "models_info.json")
+    if not os.path.exists(path):
+        path = os.path.join(fallback_dir, "models_info.json")
+    return json.load(open(path))
+
+
 def load_objects(data_root, fallback="/work/main/models/objects.yaml"):
     """Objects and keypoints, in channel order (sorted by object id, model-card keypoint order).
 
@@ -39,10 +47,7 @@ def load_objects(data_root, fallback="/work/main/models/objects.yaml"):
     cands = [os.path.join(data_root, "models", "keypoints.yaml"), fallback]
     src = next(p for p in cands if os.path.exists(p))
     card = yaml.safe_load(open(src))
-    info_path = os.path.join(data_root, "models", "models_info.json")
-    if not os.path.exists(info_path):
-        info_path = os.path.join(os.path.dirname(fallback), "models_info.json")
-    info = json.load(open(info_path))
+    info = models_info(data_root, os.path.dirname(fallback))
     objs, start = [], 0
     for o in sorted(card["objects"], key=lambda o: int(o["id"])):
         kp = np.asarray(o["keypoints_mm"], dtype=np.float64).reshape(-1, 3)

@@ -118,14 +118,6 @@ def model_extent(info, obj_id):
             "size": [float(m["size_x"]), float(m["size_y"]), float(m["size_z"])]}
 
 
-def models_info(data_root):
-    """BOP models_info.json of the training data (else the repository's models/)."""
-    path = os.path.join(data_root, "models", "models_info.json")
-    if not os.path.exists(path):
-        path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "models", "models_info.json")
-    return json.load(open(path))
-
-
 def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data_note):
     a = ck["args"]
     N, M = a["input_size"], a["heatmap_size"]
@@ -133,7 +125,7 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
     hist = ck["history"]
     best_ep = ck["epoch"] - 1 if ck["step"] == 0 else ck["epoch"]
     val = next((h.get("val") for h in hist if h["epoch"] == best_ep), None)
-    info = models_info(a["data"])
+    info = D.models_info(a["data"])
     sha = hashlib.sha256(open(onnx_path, "rb").read()).hexdigest()
     import onnx
     import onnxruntime

@@ -9,6 +9,7 @@ use std::path::Path;
 use super::{BagError, BagOptions, BagWriter};
 use crate::bop::boxes::{simulated_boxes, BoxNoise, SimulatedBox};
 use crate::bop::{BopDataset, BopError, BopFrame, ReadOptions};
+use crate::mask::LabelImage;
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::geometry_msgs::Pose;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, ObjectGroundTruth};
@@ -228,7 +229,7 @@ fn label_image(frame: &BopFrame, header: &Header, boxes: &[SimulatedBox]) -> Ima
         let Some(m) = frame.instances[b.instance].mask_visib.as_ref() else {
             continue;
         };
-        let label = u16::try_from(i + 1).unwrap_or(u16::MAX);
+        let label = LabelImage::label_of(i);
         for (j, px) in m.as_raw().iter().enumerate().take(w * h) {
             if *px > 0 {
                 labels[j] = label;

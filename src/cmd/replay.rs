@@ -11,6 +11,7 @@ use metapose::eval::report::ProtocolSettings;
 use metapose::eval::runtime::runtime_table;
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig};
+use metapose::process_stats::{cpu_seconds, peak_rss_mb};
 use metapose::render_check::RenderChecker;
 use metapose::replay::{replay, ReplayOptions};
 use metapose::ros::convert::GatePolicy;
@@ -173,7 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(mb) = peak_rss_mb() {
         line["peak_rss_mb"] = serde_json::json!(mb);
     }
-    if let Some(cpu) = cpu_s() {
+    if let Some(cpu) = cpu_seconds() {
         line["cpu_s"] = serde_json::json!(cpu);
     }
     println!("{line}");
@@ -210,30 +211,4 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
-}
-
-/// Peak resident set size of this process, MB (Linux `VmHWM`), when known.
-fn peak_rss_mb() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let kb: f64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))?
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()?;
-    Some(kb / 1024.0)
-}
-
-/// CPU time of this process so far (user + system, every thread), s (Linux `/proc/self/stat`,
-/// in the kernel's fixed 100 Hz user ticks).
-fn cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
-    // Fields after the parenthesised command name: state is field 3, utime 14 and stime 15.
-    let rest = stat.rsplit_once(')')?.1;
-    let mut fields = rest.split_whitespace().skip(11);
-    let utime: f64 = fields.next()?.parse().ok()?;
-    let stime: f64 = fields.next()?.parse().ok()?;
-    Some((utime + stime) / 100.0)
 }

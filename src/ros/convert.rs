@@ -7,7 +7,7 @@
 
 use image::RgbImage;
 
-use super::msgs::geometry_msgs::{Point, Pose, PoseWithCovariance, Vector3};
+use super::msgs::geometry_msgs::{Pose, PoseWithCovariance, Vector3};
 use super::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
 use super::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use super::msgs::std_msgs::Header;
@@ -274,14 +274,8 @@ pub struct OutputSettings {
 /// The model's bounding box `extent` at `pose` (model → camera), camera frame, m.
 pub fn object_box(pose: &crate::geometry::Pose, extent: &ModelExtent) -> BoundingBox3D {
     let centre_mm = pose.rotation * extent.centre() + pose.translation_mm;
-    let mut center = Pose::from_pose_mm(pose);
-    center.position = Point {
-        x: centre_mm.x / 1000.0,
-        y: centre_mm.y / 1000.0,
-        z: centre_mm.z / 1000.0,
-    };
     BoundingBox3D {
-        center,
+        center: Pose::from_pose_mm(&crate::geometry::Pose::new(pose.rotation, centre_mm)),
         size: Vector3 {
             x: extent.size[0] / 1000.0,
             y: extent.size[1] / 1000.0,
