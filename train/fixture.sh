@@ -19,7 +19,7 @@ nice -n 5 "$PY" train/reference_heatmaps.py --model models/keypoints.onnx --card
 cat > tests/fixtures/keypoints_model/README.md <<EOR
 # Keypoint network fixture (Rust ort vs Python onnxruntime)
 
-Made by \`train/finish.sh\` (\`train/reference_heatmaps.py --cut\`) from models/keypoints.onnx
+Made by \`train/fixture.sh\` (\`train/reference_heatmaps.py --cut\`; run by finish.sh and after export_mask.py) from models/keypoints.onnx
 (sha256 in meta.json; remake the fixture whenever the model changes).
 
 - \`source.png\`: the image the crop is taken from (a cut-out of a $SPLIT image of $FDATA; the box in
