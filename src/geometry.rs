@@ -219,6 +219,41 @@ pub fn adds_mm(est: &Pose, gt: &Pose, points_mm: &[Vector3<f64>]) -> f64 {
     sum / points_mm.len() as f64
 }
 
+/// Largest element of `|R Rᵀ − I|`: how far a 3×3 matrix is from orthonormal (0 for a rotation,
+/// to rounding).
+pub fn orthonormality_error(r: &Matrix3<f64>) -> f64 {
+    (r * r.transpose() - Matrix3::identity()).abs().max()
+}
+
+/// Whether `r` is a rotation: finite, `|R Rᵀ − I|∞ ≤ tolerance` and `det R > 0` (then
+/// `det R = +1` to the same order).
+pub fn is_rotation(r: &Matrix3<f64>, tolerance: f64) -> bool {
+    r.iter().all(|e| e.is_finite()) && orthonormality_error(r) <= tolerance && r.determinant() > 0.0
+}
+
+/// The rotation closest to `m` in the Frobenius norm (`U diag(1, 1, det(U Vᵀ)) Vᵀ` from the SVD
+/// `m = U Σ Vᵀ`, the orthogonal Procrustes solution). `None` when `m` is not finite or its rank is
+/// below 2, where that rotation is not unique. For a matrix that is already a rotation to
+/// rounding, it returns the same matrix to rounding.
+pub fn nearest_rotation(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !m.iter().all(|e| e.is_finite()) {
+        return None;
+    }
+    let svd = m.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let s = svd.singular_values;
+    // nalgebra does not promise an order: the sign fix goes on the smallest singular value.
+    let mut sorted = [s[0], s[1], s[2]];
+    sorted.sort_by(|a, b| b.total_cmp(a));
+    if !(sorted[0] > 0.0) || !(sorted[1] > 1e-12 * sorted[0]) {
+        return None;
+    }
+    let mut diag = Vector3::new(1.0, 1.0, 1.0);
+    diag[s.imin()] = (u * v_t).determinant().signum();
+    let r = u * Matrix3::from_diagonal(&diag) * v_t;
+    r.iter().all(|e| e.is_finite()).then_some(r)
+}
+
 /// Rotation by `angle_rad` about `axis` (any non-zero length).
 pub fn axis_angle(axis: Vector3<f64>, angle_rad: f64) -> Matrix3<f64> {
     *Rotation3::from_axis_angle(&Unit::new_normalize(axis), angle_rad).matrix()

@@ -17,6 +17,7 @@ pub mod bop;
 pub mod camera;
 pub mod conformal;
 pub mod detector;
+pub mod digest;
 pub mod eval;
 pub mod features;
 pub mod fuzzing;

@@ -166,11 +166,22 @@ impl ObjectResult {
     }
 }
 
+/// Weight of a keypoint in PnP, given its confidence s above the pipeline's `min_confidence`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PnpWeights {
+    /// Every such keypoint weighs 1 (the paper).
+    Binary,
+    /// It weighs s: confident keypoints dominate the MSAC cost and the refinement.
+    Confidence,
+}
+
 /// Pipeline settings.
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {
     /// Keypoints with confidence above this take part in PnP (0.3, as the paper).
     pub min_confidence: f64,
+    /// How the keypoints that take part weigh in PnP's scoring and refinement.
+    pub pnp_weights: PnpWeights,
     /// PnP RANSAC settings.
     pub pnp: PnpParams,
     /// τ of the detectors to apply, degrees.
@@ -180,10 +191,24 @@ pub struct PipelineConfig {
     pub thresholds: HashMap<String, f64>,
 }
 
+impl PipelineConfig {
+    /// Every setting in a canonical text form (thresholds sorted by object), so that equal
+    /// configurations give equal text: the records cache keys on it.
+    pub fn fingerprint(&self) -> String {
+        let mut thresholds: Vec<_> = self.thresholds.iter().collect();
+        thresholds.sort_by(|a, b| a.0.cmp(b.0));
+        format!(
+            "min_confidence={:?} pnp_weights={:?} tau_deg={:?} pnp={:?} thresholds={:?}",
+            self.min_confidence, self.pnp_weights, self.tau_deg, self.pnp, thresholds
+        )
+    }
+}
+
 impl Default for PipelineConfig {
     fn default() -> Self {
         Self {
             min_confidence: 0.3,
+            pnp_weights: PnpWeights::Binary,
             pnp: PnpParams::default(),
             tau_deg: 5.0,
             thresholds: HashMap::new(),
@@ -271,6 +296,17 @@ impl Pipeline {
         Ok(self.detectors.len())
     }
 
+    /// A SHA-256 digest of each loaded detector, by object name (empty without detectors).
+    pub fn detector_digests(&self) -> std::collections::BTreeMap<String, String> {
+        self.detectors
+            .iter()
+            .map(|(name, d)| {
+                let text = serde_json::to_string(d).expect("a detector serialises");
+                (name.clone(), crate::digest::text_sha256(&text))
+            })
+            .collect()
+    }
+
     /// The network (its card names the objects).
     pub fn network(&self) -> &KeypointNetwork {
         &self.network
@@ -354,12 +390,10 @@ impl Pipeline {
             let weights: Vec<f64> = pred
                 .confidences
                 .iter()
-                .map(|&s| {
-                    if s > self.config.min_confidence {
-                        1.0
-                    } else {
-                        0.0
-                    }
+                .map(|&s| match self.config.pnp_weights {
+                    _ if !(s > self.config.min_confidence) => 0.0,
+                    PnpWeights::Binary => 1.0,
+                    PnpWeights::Confidence => s,
                 })
                 .collect();
             r.keypoints_used = weights.iter().filter(|&&w| w > 0.0).count();

@@ -29,6 +29,7 @@ fn files(target: &str) -> Vec<PathBuf> {
 }
 
 #[test]
+#[ignore = "run by corpora_replay_under_a_memory_limit"]
 fn cdr_corpus_decodes_without_panics() {
     let inputs = files("cdr");
     assert!(
@@ -42,6 +43,7 @@ fn cdr_corpus_decodes_without_panics() {
 }
 
 #[test]
+#[ignore = "run by corpora_replay_under_a_memory_limit"]
 fn bag_corpus_reads_without_panics() {
     let inputs = files("bag");
     assert!(
@@ -52,6 +54,34 @@ fn bag_corpus_reads_without_panics() {
     for p in inputs {
         metapose::fuzzing::bag(&std::fs::read(&p).unwrap());
     }
+}
+
+/// Address-space limit of the corpus replays below, KiB: a reader that trusts a declared length
+/// (a 43-byte bag that declares a 2.2 GB string) aborts under it instead of reading on.
+const MEMORY_LIMIT_KIB: u64 = 1_500_000;
+
+/// Runs this test binary's `test` (ignored, so that it runs only here) in a child shell under
+/// `ulimit -v`, and fails if the child fails or is killed.
+fn under_memory_limit(test: &str) {
+    let me = std::env::current_exe().unwrap();
+    let status = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v {MEMORY_LIMIT_KIB} && exec \"$0\" --ignored --exact {test} --test-threads 1"
+        ))
+        .arg(&me)
+        .status()
+        .unwrap();
+    assert!(
+        status.success(),
+        "{test} under ulimit -v {MEMORY_LIMIT_KIB}: {status}"
+    );
+}
+
+#[test]
+fn corpora_replay_under_a_memory_limit() {
+    under_memory_limit("bag_corpus_reads_without_panics");
+    under_memory_limit("cdr_corpus_decodes_without_panics");
 }
 
 fn header() -> Header {
@@ -153,5 +183,29 @@ fn fuzzer_found_bags_are_damaged_not_crashes() {
         );
         n += 1;
     }
-    assert!(n >= 2);
+    assert!(n >= 3);
+}
+
+/// The 43-byte bag whose Header declares a 2.2 GB string: `metapose replay` under a 1.5 GB
+/// address-space limit reports a damaged bag and exits 1 (no allocation abort, no signal).
+#[test]
+fn replay_of_a_bag_declaring_a_huge_string_fails_cleanly_under_a_memory_limit() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions/bag");
+    let bag = root.join("mcap-header-string-2g-43-bytes");
+    assert_eq!(std::fs::metadata(&bag).unwrap().len(), 43);
+    let out = tempfile::tempdir().unwrap();
+    let run = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -v {MEMORY_LIMIT_KIB} && exec \"$0\" replay \"$1\" --out \"$2\""
+        ))
+        .arg(env!("CARGO_BIN_EXE_metapose"))
+        .arg(&bag)
+        .arg(out.path().join("results.mcap"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{err}");
+    assert!(err.contains("damaged"), "{err}");
+    assert!(err.contains("declares 2264924160 bytes"), "{err}");
 }

@@ -7,6 +7,7 @@
 //! damage, then one [`BagError::Damaged`] that says where reading stopped.
 
 pub mod from_bop;
+mod layout;
 #[cfg(feature = "ros2")]
 pub mod play;
 #[cfg(feature = "ros2")]
@@ -18,7 +19,6 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 use crate::ros::{self, RosMessage};
@@ -279,21 +279,8 @@ impl BagMessage {
     }
 }
 
-/// Counts the bytes the MCAP reader pulls (it keeps its source while iterating).
-struct Counting<R> {
-    inner: R,
-    bytes: Arc<AtomicU64>,
-}
-
-impl<R: Read> Read for Counting<R> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        let n = self.inner.read(buf)?;
-        self.bytes.fetch_add(n as u64, Ordering::Relaxed);
-        Ok(n)
-    }
-}
-
 /// Interned strings of one channel, so that messages share them.
+#[derive(Clone, PartialEq)]
 struct ChannelInfo {
     topic: Arc<str>,
     type_name: Arc<str>,
@@ -301,12 +288,24 @@ struct ChannelInfo {
     encoding: Arc<str>,
 }
 
+/// A schema as its record gives it.
+#[derive(PartialEq)]
+struct SchemaInfo {
+    name: Arc<str>,
+    data: Arc<[u8]>,
+}
+
 /// Streams the messages of a bag in file order; see the module documentation.
+///
+/// It drives the `mcap` crate's sans-io linear reader itself, so that each record's body is
+/// checked by [`layout::check_record`] before the crate parses it: no declared length is
+/// trusted beyond the bytes the record has, and memory stays bounded by the record size limit.
 pub struct BagReader<R: Read = BufReader<File>> {
     path: PathBuf,
-    inner: mcap::io::MessageReader<Counting<R>>,
-    channels: BTreeMap<u16, ChannelInfo>,
-    bytes: Arc<AtomicU64>,
+    source: R,
+    inner: mcap::sans_io::LinearReader,
+    definitions: Definitions,
+    bytes: u64,
     messages: u64,
     last_log_time: Option<u64>,
     failed: bool,
@@ -329,23 +328,25 @@ impl BagReader {
     }
 }
 
+/// What one record contributed.
+enum Step {
+    /// A message to hand out.
+    Message(BagMessage),
+    /// A record that defines something or is skipped; read on.
+    Continue,
+}
+
 impl<R: Read> BagReader<R> {
     /// Reads a bag from any byte source; `path` only names it in errors.
     pub fn from_reader(path: &Path, source: R) -> Self {
         let options = mcap::sans_io::LinearReaderOptions::default()
             .with_record_length_limit(RECORD_LIMIT_BYTES);
-        let bytes = Arc::new(AtomicU64::new(0));
         Self {
             path: path.to_path_buf(),
-            inner: mcap::io::MessageReader::new_with_options(
-                Counting {
-                    inner: source,
-                    bytes: bytes.clone(),
-                },
-                options,
-            ),
-            channels: BTreeMap::new(),
-            bytes,
+            source,
+            inner: mcap::sans_io::LinearReader::new_with_options(options),
+            definitions: Definitions::default(),
+            bytes: 0,
             messages: 0,
             last_log_time: None,
             failed: false,
@@ -356,6 +357,106 @@ impl<R: Read> BagReader<R> {
     pub fn messages_read(&self) -> u64 {
         self.messages
     }
+
+    fn damaged(&mut self, why: String) -> BagError {
+        self.failed = true;
+        BagError::Damaged {
+            path: self.path.clone(),
+            messages: self.messages,
+            last_log_time_ns: self.last_log_time,
+            offset: self.bytes,
+            why,
+        }
+    }
+}
+
+/// The schemas and channels seen so far.
+#[derive(Default)]
+struct Definitions {
+    schemas: BTreeMap<u16, SchemaInfo>,
+    channels: BTreeMap<u16, ChannelInfo>,
+}
+
+impl Definitions {
+    /// Checks, parses and files one record.
+    fn file(&mut self, opcode: u8, body: &[u8]) -> Result<Step, String> {
+        layout::check_record(opcode, body).map_err(|e| e.to_string())?;
+        // The layout check covers the crate's known panics (an attachment shorter than its own
+        // header sliced out of bounds); the guard stays for any other.
+        let parsed = std::panic::catch_unwind(|| mcap::parse_record(opcode, body))
+            .map_err(|panic| {
+                let why = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown panic".into());
+                format!("malformed record (the MCAP parser panicked: {why})")
+            })?
+            .map_err(|e| e.to_string())?;
+        match parsed {
+            mcap::records::Record::Schema { header, data } => {
+                let info = SchemaInfo {
+                    name: header.name.as_str().into(),
+                    data: data.as_ref().into(),
+                };
+                match self.schemas.get(&header.id) {
+                    Some(known) if *known != info => {
+                        return Err(format!("schema {} redefined differently", header.id))
+                    }
+                    Some(_) => {}
+                    None => {
+                        self.schemas.insert(header.id, info);
+                    }
+                }
+            }
+            mcap::records::Record::Channel(ch) => {
+                let (type_name, schema) = if ch.schema_id == 0 {
+                    (Arc::from(""), Arc::from(&[][..]))
+                } else {
+                    let s = self.schemas.get(&ch.schema_id).ok_or_else(|| {
+                        format!(
+                            "channel {} refers to unknown schema {}",
+                            ch.id, ch.schema_id
+                        )
+                    })?;
+                    (s.name.clone(), s.data.clone())
+                };
+                let info = ChannelInfo {
+                    topic: ch.topic.as_str().into(),
+                    type_name,
+                    schema,
+                    encoding: ch.message_encoding.as_str().into(),
+                };
+                match self.channels.get(&ch.id) {
+                    Some(known) if *known != info => {
+                        return Err(format!("channel {} redefined differently", ch.id))
+                    }
+                    Some(_) => {}
+                    None => {
+                        self.channels.insert(ch.id, info);
+                    }
+                }
+            }
+            mcap::records::Record::Message { header, data } => {
+                let info = self.channels.get(&header.channel_id).ok_or_else(|| {
+                    format!(
+                        "message {} on unknown channel {}",
+                        header.sequence, header.channel_id
+                    )
+                })?;
+                return Ok(Step::Message(BagMessage {
+                    topic: info.topic.clone(),
+                    type_name: info.type_name.clone(),
+                    schema: info.schema.clone(),
+                    encoding: info.encoding.clone(),
+                    log_time_ns: header.log_time,
+                    data: data.into_owned(),
+                }));
+            }
+            _ => {}
+        }
+        Ok(Step::Continue)
+    }
 }
 
 impl<R: Read> Iterator for BagReader<R> {
@@ -365,56 +466,35 @@ impl<R: Read> Iterator for BagReader<R> {
         if self.failed {
             return None;
         }
-        // mcap 0.26 panics on some malformed records (an attachment shorter than its own header
-        // slices out of bounds, found by `fuzz/` bag target): a damaged bag, not a crash.
-        let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| self.inner.next()));
-        let next = match next {
-            Ok(n) => n?,
-            Err(panic) => {
-                let why = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_else(|| "unknown panic".into());
-                self.failed = true;
-                return Some(Err(BagError::Damaged {
-                    path: self.path.clone(),
-                    messages: self.messages,
-                    last_log_time_ns: self.last_log_time,
-                    offset: self.bytes.load(Ordering::Relaxed),
-                    why: format!("malformed record (the MCAP reader panicked: {why})"),
-                }));
-            }
-        };
-        match next {
-            Ok(m) => {
-                self.messages += 1;
-                self.last_log_time = Some(m.log_time);
-                let ch = &m.channel;
-                let info = self.channels.entry(ch.id).or_insert_with(|| ChannelInfo {
-                    topic: ch.topic.as_str().into(),
-                    type_name: ch.schema.as_ref().map_or("", |s| s.name.as_str()).into(),
-                    schema: ch.schema.as_ref().map_or(&[][..], |s| &s.data[..]).into(),
-                    encoding: ch.message_encoding.as_str().into(),
-                });
-                Some(Ok(BagMessage {
-                    topic: info.topic.clone(),
-                    type_name: info.type_name.clone(),
-                    schema: info.schema.clone(),
-                    encoding: info.encoding.clone(),
-                    log_time_ns: m.log_time,
-                    data: m.data.into_owned(),
-                }))
-            }
-            Err(e) => {
-                self.failed = true;
-                Some(Err(BagError::Damaged {
-                    path: self.path.clone(),
-                    messages: self.messages,
-                    last_log_time_ns: self.last_log_time,
-                    offset: self.bytes.load(Ordering::Relaxed),
-                    why: e.to_string(),
-                }))
+        loop {
+            let event = match self.inner.next_event()? {
+                Ok(event) => event,
+                Err(e) => return Some(Err(self.damaged(e.to_string()))),
+            };
+            match event {
+                mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
+                    // `Read` says retry on `Interrupted`; notifying zero bytes signals EOF.
+                    let read = loop {
+                        match self.source.read(self.inner.insert(need)) {
+                            Ok(n) => break n,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                            Err(e) => return Some(Err(self.damaged(format!("read error: {e}")))),
+                        }
+                    };
+                    self.bytes += read as u64;
+                    self.inner.notify_read(read);
+                }
+                mcap::sans_io::LinearReadEvent::Record { data, opcode } => {
+                    match self.definitions.file(opcode, data) {
+                        Ok(Step::Message(m)) => {
+                            self.messages += 1;
+                            self.last_log_time = Some(m.log_time_ns);
+                            return Some(Ok(m));
+                        }
+                        Ok(Step::Continue) => {}
+                        Err(why) => return Some(Err(self.damaged(why))),
+                    }
+                }
             }
         }
     }

@@ -1,21 +1,23 @@
 //! `metapose eval`: the pipeline over a BOP dataset (records cached), the paper's protocol for
 //! every method, and the report (`report.json`, `report.md`, `records.jsonl`).
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::bop::BopDataset;
 use metapose::conformal::Sampling;
+use metapose::eval::cache::{CacheKey, Lookup, Miss, RecordsCache};
 use metapose::eval::conformal::{annotate, calibrate, CropScale};
 use metapose::eval::dataset::{run_dataset_with, BoxNoise, DatasetRun};
 use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
-use metapose::eval::records::{read_records, write_records, Record};
+use metapose::eval::records::Record;
 use metapose::eval::report::ProtocolSettings;
 use metapose::eval::runtime::runtime_table;
 use metapose::keypoints::KeypointNetwork;
-use metapose::pipeline::{Pipeline, PipelineConfig};
+use metapose::pipeline::{Pipeline, PipelineConfig, PnpWeights};
+use metapose::pnp::PnpParams;
 use metapose::render_check::RenderChecker;
-use serde::{Deserialize, Serialize};
 
 /// Arguments of `metapose eval`.
 #[derive(clap::Args, Debug)]
@@ -66,23 +68,18 @@ pub struct Args {
     /// Poses sampled from the conformal sets per detection.
     #[arg(long, default_value_t = 50)]
     conformal_poses: usize,
+    /// Keypoints with confidence above this take part in PnP.
+    #[arg(long, default_value_t = 0.3)]
+    min_confidence: f64,
+    /// PnP RANSAC inlier threshold, px.
+    #[arg(long, default_value_t = 8.0)]
+    reprojection_px: f64,
+    /// Weights of the keypoints in PnP: `binary` (1 each, the paper) or `confidence`.
+    #[arg(long, default_value = "binary", value_parser = ["binary", "confidence"])]
+    pnp_weights: String,
     /// Also run Meta Pose-Full (render at the pose, network on the render, mask consistency;
     /// needs a model with a mask output and the dataset's meshes in `<dataset>/models`).
     #[arg(long)]
-    full: bool,
-}
-
-/// What the cached records were made from; a mismatch re-runs the pipeline.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct CacheKey {
-    dataset: String,
-    split: String,
-    model_card: String,
-    model_card_bytes: u64,
-    box_centre_noise: f64,
-    box_scale_noise: f64,
-    seed: u64,
-    max_images: Option<usize>,
     full: bool,
 }
 
@@ -95,30 +92,55 @@ fn split_records(
     pipeline: &mut Pipeline,
 ) -> anyhow::Result<Vec<Record>> {
     let dataset = BopDataset::open(&args.dataset, split)?;
-    let card_meta = std::fs::metadata(&args.model)
-        .with_context(|| format!("model card {}", args.model.display()))?;
-    let key = CacheKey {
-        dataset: args.dataset.display().to_string(),
-        split: split.to_string(),
-        model_card: args.model.display().to_string(),
-        model_card_bytes: card_meta.len(),
-        box_centre_noise: args.box_centre_noise,
-        box_scale_noise: args.box_scale_noise,
-        seed: args.seed,
-        max_images: args.max_images,
-        full: pipeline.full_enabled(),
+    let mut files = pipeline.network().card().files(&args.model);
+    if pipeline.full_enabled() {
+        // Meta Pose-Full renders the dataset's meshes.
+        let models = args.dataset.join("models");
+        let mut meshes: Vec<PathBuf> = std::fs::read_dir(&models)
+            .with_context(|| format!("listing {}", models.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file())
+            .collect();
+        meshes.sort();
+        files.extend(meshes);
+    }
+    let mut run = BTreeMap::from([
+        (
+            "box_centre_noise".to_string(),
+            format!("{:?}", args.box_centre_noise),
+        ),
+        (
+            "box_scale_noise".to_string(),
+            format!("{:?}", args.box_scale_noise),
+        ),
+        ("seed".to_string(), args.seed.to_string()),
+        ("max_images".to_string(), format!("{:?}", args.max_images)),
+        ("full".to_string(), pipeline.full_enabled().to_string()),
+    ]);
+    for (object, digest) in pipeline.detector_digests() {
+        run.insert(format!("detector.{object}"), digest);
+    }
+    let key = CacheKey::new(
+        &args.dataset,
+        split,
+        &files,
+        pipeline.config().fingerprint(),
+        run,
+    )?;
+    let cache = RecordsCache::new(&args.report);
+    let lookup = if args.fresh {
+        Lookup::Miss(Miss::Fresh)
+    } else {
+        cache.lookup(name, &key)
     };
-    let records_path = args.report.join(format!("{name}.jsonl"));
-    let key_path = args.report.join(format!("{name}.key.json"));
-    let cached = (!args.fresh)
-        .then(|| std::fs::read_to_string(&key_path).ok())
-        .flatten()
-        .and_then(|s| serde_json::from_str::<CacheKey>(&s).ok())
-        .is_some_and(|k| k == key)
-        && records_path.exists();
-    if cached {
-        tracing::info!(path = %records_path.display(), "reusing cached records");
-        return Ok(read_records(&records_path)?);
+    match lookup {
+        Lookup::Hit(records) => {
+            tracing::info!(name, split, n = records.len(), "records cache hit");
+            return Ok(records);
+        }
+        Lookup::Miss(why) => {
+            tracing::info!(name, split, %why, "records cache miss: running the pipeline")
+        }
     }
     let noise = (args.box_centre_noise > 0.0 || args.box_scale_noise > 0.0).then_some(BoxNoise {
         centre_sigma: args.box_centre_noise,
@@ -152,8 +174,7 @@ fn split_records(
         },
     )?;
     bar.finish();
-    write_records(&records_path, &out)?;
-    std::fs::write(&key_path, serde_json::to_string_pretty(&key)?)?;
+    cache.store(name, &key, &out)?;
     Ok(out)
 }
 
@@ -163,7 +184,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", args.report.display()))?;
     let network = KeypointNetwork::load(&args.model, args.threads)?;
     let card = network.card().clone();
-    let mut pipeline = Pipeline::new(network, PipelineConfig::default());
+    let defaults = PipelineConfig::default();
+    let config = PipelineConfig {
+        min_confidence: args.min_confidence,
+        pnp_weights: if args.pnp_weights == "confidence" {
+            PnpWeights::Confidence
+        } else {
+            PnpWeights::Binary
+        },
+        pnp: PnpParams {
+            reprojection_px: args.reprojection_px,
+            ..defaults.pnp
+        },
+        ..defaults
+    };
+    let mut pipeline = Pipeline::new(network, config);
     let model_kp = model_keypoints(&card.objects);
     let crop = CropScale {
         factor: card.crop.factor,

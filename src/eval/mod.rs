@@ -3,6 +3,7 @@
 
 pub mod accuracy;
 pub mod analysis;
+pub mod cache;
 pub mod conformal;
 #[cfg(feature = "onnx")]
 pub mod dataset;

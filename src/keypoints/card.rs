@@ -158,6 +158,17 @@ pub struct ModelCard {
 }
 
 impl ModelCard {
+    /// The files inference reads, given the card's own path: the card, its ONNX graph and the
+    /// mask head's graph when the card has one (the graphs relative to the card's folder).
+    pub fn files(&self, card_path: &Path) -> Vec<std::path::PathBuf> {
+        let dir = card_path.parent().unwrap_or_else(|| Path::new("."));
+        let mut files = vec![card_path.to_path_buf(), dir.join(&self.model)];
+        if let Some(m) = &self.mask_output {
+            files.push(dir.join(&m.model));
+        }
+        files
+    }
+
     /// Reads and checks a card.
     ///
     /// # Errors

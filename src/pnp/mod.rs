@@ -23,11 +23,18 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use crate::camera::{CameraError, Intrinsics};
-use crate::geometry::Pose;
+use crate::geometry::{is_rotation, nearest_rotation, orthonormality_error, Pose};
 use refine::{refine_pose, residual_px, Correspondence};
 
 /// Minimum number of correspondences (three for P3P, one to disambiguate) and of inliers.
 pub const MIN_POINTS: usize = 4;
+
+/// Every returned rotation satisfies `|R Rᵀ − I|∞ ≤ ROTATION_TOLERANCE` and `det R > 0`.
+pub const ROTATION_TOLERANCE: f64 = 1e-9;
+
+/// Largest drift from SO(3) that the refinement's rounding may accumulate before the final
+/// projection onto SO(3); more than this means a defect, and the problem is refused.
+const ROTATION_DRIFT_TOLERANCE: f64 = 1e-6;
 
 /// Why a PnP problem could not be solved.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -82,6 +89,15 @@ pub enum PnpError {
         best_inliers: usize,
         /// Minimum inlier count.
         required: usize,
+    },
+    /// The refined rotation is not in SO(3) to [`ROTATION_TOLERANCE`]: refused rather than
+    /// returned (a solver defect guard; no input should reach it).
+    #[error("solution is not a rotation: |R Rᵀ − I|∞ = {orthonormality_error:e}, det R = {det}")]
+    NotARotation {
+        /// Largest element of `|R Rᵀ − I|`.
+        orthonormality_error: f64,
+        /// Determinant of R.
+        det: f64,
     },
     /// The solved pose puts an inlier at or behind the camera plane.
     #[error("solution places inlier {index} behind the camera (z = {z_mm} mm)")]
@@ -407,7 +423,8 @@ fn polish(
 /// # Errors
 /// [`PnpError`] for invalid input (too few points, non-finite values, negative weights,
 /// collinear or coincident points, singular K), when no hypothesis gathers [`MIN_POINTS`]
-/// inliers, or when the result would put an inlier behind the camera.
+/// inliers, or when the result would put an inlier behind the camera. An `Ok` rotation is
+/// always in SO(3) to [`ROTATION_TOLERANCE`] ([`PnpError::NotARotation`] otherwise).
 ///
 /// # Examples
 /// ```
@@ -521,6 +538,16 @@ pub fn solve_ransac(problem: &PnpProblem<'_>, params: &PnpParams) -> Result<PnpS
             required: MIN_POINTS,
         });
     }
+    let drift = orthonormality_error(&h.rotation);
+    let rotation = nearest_rotation(&h.rotation)
+        .filter(|r| drift <= ROTATION_DRIFT_TOLERANCE && is_rotation(r, ROTATION_TOLERANCE));
+    let Some(rotation) = rotation else {
+        return Err(PnpError::NotARotation {
+            orthonormality_error: drift,
+            det: h.rotation.determinant(),
+        });
+    };
+    h.rotation = rotation;
     for &i in &inl {
         let z = (h.rotation * cs[i].x_mm + h.translation).z;
         if !(z > 0.0) {
@@ -548,6 +575,7 @@ mod tests {
     use super::*;
     use crate::geometry::{axis_angle, rotation_error_deg};
     use proptest::prelude::*;
+    use rand::Rng;
 
     fn lmo() -> Intrinsics {
         Intrinsics::from_k(&[
@@ -742,6 +770,130 @@ mod tests {
         }
     }
 
+    /// The drill detection that came out of RANSAC as a non-rotation (det R = 3.06,
+    /// |R Rᵀ − I|∞ = 2.02) with 4 of 10 inliers: refused or answered with a rotation.
+    #[test]
+    fn regression_non_rotation_from_a_degenerate_inlier_set() {
+        let k = Intrinsics::from_k(&[
+            574.9997341369108,
+            0.0,
+            328.1029278205382,
+            0.0,
+            576.5345237341368,
+            241.65452903624632,
+            0.0,
+            0.0,
+            1.0,
+        ])
+        .unwrap();
+        let x: Vec<Vector3<f64>> = [
+            [-0.0, -1.22, 99.4],
+            [0.87, 99.39, 45.84],
+            [9.29, 8.34, -6.44],
+            [0.79, -103.56, 78.21],
+            [21.09, -36.96, -90.06],
+            [-21.59, 35.45, 47.38],
+            [-26.63, -4.64, -59.65],
+            [23.49, 49.9, -53.43],
+            [-1.28, -45.4, 56.1],
+            [18.4, 58.33, 86.62],
+        ]
+        .iter()
+        .map(|p| Vector3::new(p[0], p[1], p[2]))
+        .collect();
+        let uv: Vec<Point2<f64>> = [
+            [349.96063149823715, 379.46315370441346],
+            [376.1403165166797, 333.8027296313731],
+            [438.2665229999644, 393.62073355760856],
+            [350.7949770944009, 470.811896539504],
+            [531.7652911596398, 408.23348313809834],
+            [392.2507732212875, 388.12746144405605],
+            [494.4047087515327, 380.5884055704777],
+            [487.3971154972387, 358.102749789177],
+            [387.35399917717314, 427.9401134310933],
+            [347.4214457781053, 341.70041254948995],
+        ]
+        .iter()
+        .map(|p| Point2::new(p[0], p[1]))
+        .collect();
+        for seed in 0..50 {
+            let params = PnpParams {
+                seed,
+                ..PnpParams::default()
+            };
+            let problem = PnpProblem {
+                intrinsics: &k,
+                object_points_mm: &x,
+                image_points_px: &uv,
+                weights: None,
+            };
+            match solve_ransac(&problem, &params) {
+                Ok(sol) => assert_rotation(&sol.pose.rotation),
+                Err(e) => assert!(
+                    matches!(
+                        e,
+                        PnpError::NoConsensus { .. }
+                            | PnpError::NotARotation { .. }
+                            | PnpError::BehindCamera { .. }
+                    ),
+                    "seed {seed}: {e}"
+                ),
+            }
+        }
+    }
+
+    fn assert_rotation(r: &Matrix3<f64>) {
+        let e = crate::geometry::orthonormality_error(r);
+        assert!(e <= ROTATION_TOLERANCE, "|R Rᵀ − I|∞ = {e:e}");
+        assert!(
+            (r.determinant() - 1.0).abs() <= 1e-9,
+            "det R = {}",
+            r.determinant()
+        );
+    }
+
+    /// A random problem of the kinds that break solvers: `n` points of which `outliers` are
+    /// replaced by random pixels, a `flat`ness that squashes the model towards a plane and a
+    /// `thin`ness towards a line, pixel noise `noise_px`.
+    #[allow(clippy::too_many_arguments)]
+    fn hard_problem(
+        k: &Intrinsics,
+        n: usize,
+        outliers: usize,
+        flat: f64,
+        thin: f64,
+        noise_px: f64,
+        pose: &Pose,
+        rng: &mut Pcg64Mcg,
+    ) -> (Vec<Vector3<f64>>, Vec<Point2<f64>>) {
+        let x: Vec<Vector3<f64>> = (0..n)
+            .map(|_| {
+                Vector3::new(
+                    rng.random_range(-100.0..100.0),
+                    rng.random_range(-100.0..100.0) * (1.0 - thin),
+                    rng.random_range(-100.0..100.0) * (1.0 - flat) * (1.0 - thin),
+                )
+            })
+            .collect();
+        let uv = x
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                if i < outliers {
+                    Point2::new(rng.random_range(0.0..640.0), rng.random_range(0.0..480.0))
+                } else {
+                    let c = pose.transform(p);
+                    let q = k.normalized_to_pixel(Point2::new(c.x / c.z, c.y / c.z));
+                    Point2::new(
+                        q.x + rng.random_range(-noise_px..=noise_px),
+                        q.y + rng.random_range(-noise_px..=noise_px),
+                    )
+                }
+            })
+            .collect();
+        (x, uv)
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(200))]
         #[test]
@@ -759,6 +911,34 @@ mod tests {
             let sol = solve_ransac(&PnpProblem { intrinsics: &k, object_points_mm: &x, image_points_px: &uv, weights: None }, &params).unwrap();
             prop_assert!(rotation_error_deg(&sol.pose.rotation, &gt.rotation) < 1e-6);
             prop_assert!((sol.pose.translation_mm - gt.translation_mm).norm() < 1e-5);
+        }
+    }
+
+    proptest! {
+        // Each case is one RANSAC solve (~0.1 ms): many cases are cheap.
+        #![proptest_config(ProptestConfig::with_cases(3000))]
+        #[test]
+        fn every_ok_rotation_is_in_so3(
+            n in 4usize..13, outlier_share in 0.0f64..0.75,
+            flat in prop_oneof![Just(0.0), 0.9f64..1.0, Just(1.0)],
+            thin in prop_oneof![Just(0.0), 0.95f64..1.0],
+            noise_px in prop_oneof![Just(0.0), 0.0f64..4.0],
+            ax in -1.0f64..1.0, ay in -1.0f64..1.0, az in -1.0f64..1.0, angle in 0.0f64..std::f64::consts::PI,
+            tz in 250.0f64..2000.0, seed in 0u64..1_000_000,
+        ) {
+            prop_assume!(Vector3::new(ax, ay, az).norm() > 0.1);
+            let k = lmo();
+            let pose = Pose::new(axis_angle(Vector3::new(ax, ay, az), angle), Vector3::new(0.0, 0.0, tz));
+            let mut rng = Pcg64Mcg::seed_from_u64(seed);
+            let outliers = ((n as f64) * outlier_share) as usize;
+            let (x, uv) = hard_problem(&k, n, outliers, flat, thin, noise_px, &pose, &mut rng);
+            let params = PnpParams { seed, ..PnpParams::default() };
+            let problem = PnpProblem { intrinsics: &k, object_points_mm: &x, image_points_px: &uv, weights: None };
+            if let Ok(sol) = solve_ransac(&problem, &params) {
+                let e = crate::geometry::orthonormality_error(&sol.pose.rotation);
+                prop_assert!(e <= ROTATION_TOLERANCE, "|R Rᵀ − I|∞ = {:e}", e);
+                prop_assert!((sol.pose.rotation.determinant() - 1.0).abs() <= 1e-9);
+            }
         }
     }
 }

@@ -12,8 +12,18 @@
 //!   (`collinear_model_points_give_no_solution`);
 //! - near-degenerate cubic leading coefficient (`p3 ≈ 0`): the solver reports no solution
 //!   rather than dividing by it.
+//! - a depth triple that the Newton polish cannot bring onto the three distance constraints
+//!   (a spurious root of the quartic near a degenerate configuration) makes the closed-form
+//!   `R = Y X⁻¹` a non-rigid linear map, det and singular values far from 1, that still
+//!   reprojects its three points exactly: such triples are rejected, so every returned rotation
+//!   is orthonormal to ~1e-8 (`non_rigid_depths_are_rejected`).
 
 use nalgebra::{Matrix3, Vector3};
+
+/// Largest relative residual of the three distance constraints, `Σ|λi² + λj² + b_ij λi λj −
+/// a_ij| / Σ a_ij`, that a depth triple may keep after the Newton polish. Genuine roots reach
+/// rounding level (~1e-15); a triple above this is not a rigid placement of the three points.
+const DEPTH_RESIDUAL_TOLERANCE: f64 = 1e-9;
 
 /// One candidate pose of a P3P solve, model → camera (x_cam = R · x_model + t).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -136,9 +146,10 @@ fn eig_with_known_zero(m: &Matrix3<f64>) -> (Matrix3<f64>, f64, f64) {
 }
 
 /// Newton polish of the depths on the three distance equations
-/// `λi² + λj² + b_ij λi λj = a_ij`; keeps the best iterate.
+/// `λi² + λj² + b_ij λi λj = a_ij`; keeps the best iterate and returns its relative residual
+/// `Σ|residual| / Σ a_ij`.
 #[inline]
-fn refine_depths(l: &mut Vector3<f64>, a: [f64; 3], b: [f64; 3]) {
+fn refine_depths(l: &mut Vector3<f64>, a: [f64; 3], b: [f64; 3]) -> f64 {
     let (a12, a13, a23) = (a[0], a[1], a[2]);
     let (b12, b13, b23) = (b[0], b[1], b[2]);
     let residual = |l: &Vector3<f64>| {
@@ -177,6 +188,7 @@ fn refine_depths(l: &mut Vector3<f64>, a: [f64; 3], b: [f64; 3]) {
             break;
         }
     }
+    cost / (a12 + a13 + a23)
 }
 
 /// Solves P3P for unit-or-not bearing vectors `y` (camera frame) of model points `x`.
@@ -267,13 +279,18 @@ pub fn lambda_twist(y: [Vector3<f64>; 3], x: [Vector3<f64>; 3]) -> P3pSolutions 
         return out;
     };
     for l in depths.iter_mut().take(n) {
-        refine_depths(l, [a12, a13, a23], [b12, b13, b23]);
+        let residual = refine_depths(l, [a12, a13, a23], [b12, b13, b23]);
+        if !(residual <= DEPTH_RESIDUAL_TOLERANCE) {
+            continue;
+        }
         let ry1 = y1 * l[0];
         let ry2 = y2 * l[1];
         let ry3 = y3 * l[2];
         let yd1 = ry1 - ry2;
         let yd2 = ry1 - ry3;
         let y_m = Matrix3::from_columns(&[yd1, yd2, yd1.cross(&yd2)]);
+        // Rigid to the depth tolerance once the depths satisfy the constraints (no projection
+        // here: the solver projects its one final answer onto SO(3)).
         let rotation = y_m * x_inv;
         let translation = ry1 - rotation * x[0];
         if rotation.iter().all(|e| e.is_finite()) && translation.iter().all(|e| e.is_finite()) {
@@ -345,7 +362,49 @@ mod tests {
         assert!((cubic_real_root(-6.0, 11.0, -6.0) - 3.0).abs() < 1e-12);
     }
 
+    /// Bearings and model points that need not come from one pose (random, or one point
+    /// pulled onto the line of the other two): every candidate is a rotation and places the
+    /// three points on their bearings at positive depth.
+    fn assert_rigid_candidates(y: [Vector3<f64>; 3], x: [Vector3<f64>; 3]) {
+        for p in lambda_twist(y, x).as_slice() {
+            assert!(
+                crate::geometry::is_rotation(&p.rotation, 1e-7),
+                "not a rotation: {:?} (det {})",
+                p.rotation,
+                p.rotation.determinant()
+            );
+            for i in 0..3 {
+                let c = p.rotation * x[i] + p.translation;
+                let angle = c.normalize().dot(&y[i].normalize()).clamp(-1.0, 1.0).acos();
+                // ~1e-6 rad at worst: the 1e-9 depth residual is the accepted slack.
+                assert!(
+                    c.z > 0.0 && angle < 1e-5,
+                    "point {i}: z {} angle {angle}",
+                    c.z
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn non_rigid_depths_are_rejected() {
+        // Nearly collinear model points under bearings of another triangle: the quartic has
+        // roots whose depths do not satisfy the distance constraints.
+        let x = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(100.0, 0.0, 0.0),
+            Vector3::new(50.0, 0.5, 0.0),
+        ];
+        let y = [
+            Vector3::new(-0.1, 0.0, 1.0),
+            Vector3::new(0.1, 0.02, 1.0),
+            Vector3::new(0.0, 0.15, 1.0),
+        ];
+        assert_rigid_candidates(y, x);
+    }
+
     proptest! {
+        #![proptest_config(ProptestConfig::with_cases(2000))]
         #[test]
         fn recovers_random_poses(
             ax in -1.0f64..1.0, ay in -1.0f64..1.0, az in -1.0f64..1.0, angle in 0.0f64..3.1,
@@ -369,6 +428,28 @@ mod tests {
                 .map(|p| rotation_error_deg(&p.rotation, &r))
                 .fold(f64::INFINITY, f64::min);
             prop_assert!(best < 1e-6, "best rotation error {}°, {} solutions", best, sols.as_slice().len());
+        }
+
+        #[test]
+        fn every_candidate_is_a_rotation(
+            ys in proptest::array::uniform6(-1.0f64..1.0),
+            pts in proptest::array::uniform9(-100.0f64..100.0),
+            squash in 0.0f64..1.0,
+        ) {
+            let y = [
+                Vector3::new(ys[0] * 0.6, ys[1] * 0.6, 1.0),
+                Vector3::new(ys[2] * 0.6, ys[3] * 0.6, 1.0),
+                Vector3::new(ys[4] * 0.6, ys[5] * 0.6, 1.0),
+            ];
+            let (a, b) = (
+                Vector3::new(pts[0], pts[1], pts[2]),
+                Vector3::new(pts[3], pts[4], pts[5]),
+            );
+            let c = Vector3::new(pts[6], pts[7], pts[8]);
+            // squash → 1 pulls the third point onto the line through the first two.
+            let on_line = a + (b - a) * 0.37;
+            let x = [a, b, c * (1.0 - squash.powi(8)) + on_line * squash.powi(8)];
+            assert_rigid_candidates(y, x);
         }
     }
 }
