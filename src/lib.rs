@@ -25,6 +25,7 @@ pub mod geometry;
 pub mod keypoints;
 pub mod mask;
 pub mod mesh;
+pub mod metrics;
 #[cfg(feature = "ros2")]
 pub mod node;
 pub mod overlay;

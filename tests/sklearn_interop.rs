@@ -6,7 +6,7 @@
 mod common;
 
 use metapose::detector::{Detector, TrainingInfo};
-use metapose::eval::metrics::{auprc, auroc, Confusion};
+use metapose::metrics::{auprc, auroc, Confusion};
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 

@@ -8,7 +8,7 @@
 use std::io::BufRead;
 
 use anyhow::{bail, Context};
-use metapose::eval::metrics::{auprc, auroc};
+use metapose::metrics::{auprc, auroc};
 use serde_json::json;
 
 /// Arguments of `metapose metrics` (none besides stdin).

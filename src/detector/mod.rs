@@ -1,5 +1,5 @@
 //! The Meta Pose failure detector: per object and per τ, z-scoring, L2-regularised logistic
-//! regression (C = 1) and the decision threshold t* = argmax over the training samples of
+//! regression (C = 1 as the paper, or C chosen by inner cross-validation) and the decision threshold t* = argmax over the training samples of
 //! (accuracy + F1). Gives a calibrated probability that the pose's rotation error exceeds τ.
 //!
 //! Saved to and loaded from `config/detectors/<object>.yaml` (one file per object, one entry
@@ -12,7 +12,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::eval::metrics::Confusion;
+use crate::metrics::Confusion;
 pub use logistic::{FitError, Logistic, Standardizer};
 
 /// Why a detector could not be trained, loaded or applied.
@@ -140,8 +140,72 @@ pub fn best_threshold(labels: &[bool], probabilities: &[f64]) -> f64 {
     best.1
 }
 
+/// How the logistic regression's inverse regularisation strength C is set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Regularisation {
+    /// A fixed C (the paper: 1).
+    Fixed(f64),
+    /// The C of [`C_GRID`] with the lowest mean log-loss over an inner `folds`-fold
+    /// cross-validation on the training samples alone (C = 1 when no inner fold holds both
+    /// classes).
+    InnerCv {
+        /// Inner folds.
+        folds: usize,
+    },
+}
+
+/// Candidate C values of [`Regularisation::InnerCv`].
+pub const C_GRID: [f64; 5] = [0.001, 0.01, 0.1, 1.0, 10.0];
+
+fn standardised(std: &Standardizer, rows: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    rows.iter()
+        .map(|r| {
+            let mut o = vec![0.0; r.len()];
+            std.apply_into(r, &mut o);
+            o
+        })
+        .collect()
+}
+
+/// Mean log-loss of each C of [`C_GRID`] over an inner k-fold split of the samples (sample i in
+/// inner fold i mod k, after an order fixed by the labels' count so that both classes spread
+/// over the folds); `None` for a C no inner fold could be fitted for.
+pub fn inner_cv_losses(rows: &[Vec<f64>], labels: &[bool], k: usize) -> Vec<(f64, Option<f64>)> {
+    // Stratified assignment: the j-th failure and the j-th success go to inner fold j mod k.
+    let mut fold = vec![0usize; rows.len()];
+    let (mut nf, mut ns) = (0usize, 0usize);
+    for (i, &l) in labels.iter().enumerate() {
+        let j = if l { &mut nf } else { &mut ns };
+        fold[i] = *j % k.max(1);
+        *j += 1;
+    }
+    C_GRID
+        .iter()
+        .map(|&c| {
+            let (mut loss, mut n) = (0.0, 0usize);
+            for f in 0..k.max(1) {
+                let tr: Vec<usize> = (0..rows.len()).filter(|&i| fold[i] != f).collect();
+                let te: Vec<usize> = (0..rows.len()).filter(|&i| fold[i] == f).collect();
+                let tr_rows: Vec<Vec<f64>> = tr.iter().map(|&i| rows[i].clone()).collect();
+                let tr_labels: Vec<bool> = tr.iter().map(|&i| labels[i]).collect();
+                let std = Standardizer::fit(&tr_rows);
+                let Ok(lr) = Logistic::fit(&standardised(&std, &tr_rows), &tr_labels, c) else {
+                    continue;
+                };
+                for &i in &te {
+                    let z = standardised(&std, std::slice::from_ref(&rows[i]));
+                    let p = lr.probability(&z[0]).clamp(1e-12, 1.0 - 1e-12);
+                    loss -= if labels[i] { p.ln() } else { (1.0 - p).ln() };
+                    n += 1;
+                }
+            }
+            (c, (n > 0).then(|| loss / n as f64))
+        })
+        .collect()
+}
+
 impl Detector {
-    /// Trains a detector on feature rows and failure labels.
+    /// Trains a detector on feature rows and failure labels with the paper's C = 1.
     ///
     /// # Errors
     /// [`DetectorError::Fit`] for one class only, ragged rows or non-finite features.
@@ -153,16 +217,40 @@ impl Detector {
         labels: &[bool],
         trained_on: TrainingInfo,
     ) -> Result<Self, DetectorError> {
-        let c = 1.0;
+        Self::train_with(
+            object,
+            tau_deg,
+            feature_names,
+            rows,
+            labels,
+            trained_on,
+            Regularisation::Fixed(1.0),
+        )
+    }
+
+    /// Trains a detector with the given choice of C (then fitted on all the samples).
+    ///
+    /// # Errors
+    /// [`DetectorError::Fit`] for one class only, ragged rows or non-finite features.
+    pub fn train_with(
+        object: &str,
+        tau_deg: f64,
+        feature_names: Vec<String>,
+        rows: &[Vec<f64>],
+        labels: &[bool],
+        trained_on: TrainingInfo,
+        regularisation: Regularisation,
+    ) -> Result<Self, DetectorError> {
+        let c = match regularisation {
+            Regularisation::Fixed(c) => c,
+            Regularisation::InnerCv { folds } => inner_cv_losses(rows, labels, folds)
+                .into_iter()
+                .filter_map(|(c, l)| l.map(|l| (c, l)))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map_or(1.0, |(c, _)| c),
+        };
         let std = Standardizer::fit(rows);
-        let z: Vec<Vec<f64>> = rows
-            .iter()
-            .map(|r| {
-                let mut o = vec![0.0; r.len()];
-                std.apply_into(r, &mut o);
-                o
-            })
-            .collect();
+        let z = standardised(&std, rows);
         let lr = Logistic::fit(&z, labels, c)?;
         let p: Vec<f64> = z.iter().map(|r| lr.probability(r)).collect();
         let threshold = best_threshold(labels, &p);
@@ -342,5 +430,65 @@ mod tests {
         let err = DetectorFile::load(&path).unwrap_err().to_string();
         assert!(err.contains("cat.yaml"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// 140 samples, one informative column among 80 of noise (the shape of a Meta Pose fold):
+    /// C = 1 nearly separates the training samples and is over-confident on new ones; the
+    /// inner cross-validation picks a smaller C, with a lower log-loss on held-out samples.
+    #[test]
+    fn inner_cv_picks_a_smaller_c_when_features_outnumber_samples() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let mut make = |n: usize| -> (Vec<Vec<f64>>, Vec<bool>) {
+            let labels: Vec<bool> = (0..n).map(|_| rng.random_bool(0.5)).collect();
+            let rows = labels
+                .iter()
+                .map(|&l| {
+                    let mut r: Vec<f64> = (0..80).map(|_| rng.random::<f64>()).collect();
+                    r[0] = f64::from(u8::from(l)) + rng.random::<f64>() * 1.5;
+                    r
+                })
+                .collect();
+            (rows, labels)
+        };
+        let (rows, labels) = make(140);
+        let (test_rows, test_labels) = make(2000);
+        let names: Vec<String> = (0..80).map(|i| format!("f{i}")).collect();
+        let train = |r| {
+            Detector::train_with(
+                "o",
+                5.0,
+                names.clone(),
+                &rows,
+                &labels,
+                TrainingInfo::default(),
+                r,
+            )
+            .unwrap()
+        };
+        let paper = train(Regularisation::Fixed(1.0));
+        let cv = train(Regularisation::InnerCv { folds: 3 });
+        assert_eq!(paper.c, 1.0);
+        assert!(cv.c < 1.0, "chosen C {}", cv.c);
+        let log_loss = |d: &Detector| {
+            test_rows
+                .iter()
+                .zip(&test_labels)
+                .map(|(r, &l)| {
+                    let p = d.probability(r).unwrap().clamp(1e-12, 1.0 - 1e-12);
+                    -if l { p.ln() } else { (1.0 - p).ln() }
+                })
+                .sum::<f64>()
+                / test_rows.len() as f64
+        };
+        assert!(
+            log_loss(&cv) < log_loss(&paper),
+            "{} vs {}",
+            log_loss(&cv),
+            log_loss(&paper)
+        );
+        let losses = inner_cv_losses(&rows, &labels, 3);
+        assert_eq!(losses.len(), C_GRID.len());
+        assert!(losses.iter().all(|(_, l)| l.is_some()));
     }
 }

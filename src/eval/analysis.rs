@@ -6,10 +6,10 @@
 //!   [`evaluate`](super::report::evaluate)); the reliability diagrams, violins, ROC and PR curves
 //!   and the visibility table are all computed from these.
 //! - [`roc_curve`] and [`pr_curve`]: the curves whose areas are
-//!   [`auroc`] and [`auprc`](super::metrics::auprc), point for point as scikit-learn's
+//!   [`auroc`] and [`auprc`](crate::metrics::auprc), point for point as scikit-learn's
 //!   `roc_curve` (without `drop_intermediate`) and `precision_recall_curve`.
 //! - [`reliability`]: 10-bin reliability diagram data, binned exactly as
-//!   [`ece`](super::metrics::ece).
+//!   [`ece`](crate::metrics::ece).
 //! - [`by_visibility`]: the paper's occlusion table: failure rate ε_τ and AUROC per bin of
 //!   occlusion 1 − `visib_fract` (0–20 %, …, 80–100 %), serialisable and as markdown.
 //! - [`sample_efficiency`]: AUROC against the number of training samples per object: each
@@ -27,11 +27,11 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use super::metrics::auroc;
 use super::protocol::{ObjectSamples, Summary};
 use super::records::Record;
 use super::report::{Method, ProtocolSettings};
 use crate::detector::{Detector, TrainingInfo};
+use crate::metrics::auroc;
 
 /// The key of a method's pooled test prediction at τ in [`Record::p_fail`], e.g. `metapose@5`.
 pub fn p_fail_key(method: &str, tau_deg: f64) -> String {
@@ -99,7 +99,7 @@ pub fn roc_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
     if labels.len() != scores.len() {
         return Vec::new();
     }
-    let curve = crate::eval::metrics::binary_clf_curve(labels, scores);
+    let curve = crate::metrics::binary_clf_curve(labels, scores);
     let Some(&(n_neg, n_pos, _)) = curve.last() else {
         return Vec::new();
     };
@@ -114,12 +114,12 @@ pub fn roc_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
 /// Precision–recall curve points (recall, precision), one per distinct score from the highest
 /// down, as scikit-learn's `precision_recall_curve` (reversed, without its final (0, 1)
 /// point); the step sum Σ (R_k − R_{k−1}) P_k over them is
-/// [`auprc`](super::metrics::auprc). Empty when there are no failures or the lengths differ.
+/// [`auprc`](crate::metrics::auprc). Empty when there are no failures or the lengths differ.
 pub fn pr_curve(labels: &[bool], scores: &[f64]) -> Vec<(f64, f64)> {
     if labels.len() != scores.len() {
         return Vec::new();
     }
-    let curve = crate::eval::metrics::binary_clf_curve(labels, scores);
+    let curve = crate::metrics::binary_clf_curve(labels, scores);
     let Some(&(_, n_pos, _)) = curve.last() else {
         return Vec::new();
     };
@@ -148,7 +148,7 @@ pub struct ReliabilityBin {
 }
 
 /// Reliability diagram data: `bins` equal-width bins on [0, 1], a probability p falling into
-/// bin ⌊p · bins⌋ (p = 1 into the last), exactly as [`ece`](super::metrics::ece) bins them, so
+/// bin ⌊p · bins⌋ (p = 1 into the last), exactly as [`ece`](crate::metrics::ece) bins them, so
 /// that ECE = Σ count · |observed − mean_predicted| / n.
 pub fn reliability(labels: &[bool], p_fail: &[f64], bins: usize) -> Vec<ReliabilityBin> {
     let bins = bins.max(1);
@@ -568,8 +568,8 @@ pub fn sample_efficiency_all(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::eval::metrics::auprc;
     use crate::eval::protocol::assign_folds;
+    use crate::metrics::auprc;
     use rand::Rng;
 
     /// A record with only what the analyses read.
@@ -744,7 +744,7 @@ pub(crate) mod tests {
             .filter(|b| b.count > 0)
             .map(|b| b.count as f64 * (b.observed - b.mean_predicted).abs() / n)
             .sum();
-        let e = crate::eval::metrics::ece(&labels, &p, 10).unwrap();
+        let e = crate::metrics::ece(&labels, &p, 10).unwrap();
         assert!((from_bins - e).abs() < 1e-12);
     }
 

@@ -129,7 +129,7 @@ pub fn write_report_folder(
 
 /// Each card object's keypoints by BOP id, as the protocol wants them.
 pub fn model_keypoints(
-    objects: &[crate::keypoints::CardObject],
+    objects: &[crate::keypoints::card::CardObject],
 ) -> BTreeMap<u32, (String, Vec<Vector3<f64>>)> {
     objects
         .iter()

@@ -1,5 +1,5 @@
-//! Evaluation of failure detectors: metrics (scikit-learn-exact), the paper's reverse k-fold
-//! protocol, the report, the analyses behind its plots and tables, and the plots.
+//! Evaluation of failure detectors: the paper's reverse k-fold protocol, the report, the
+//! analyses behind its plots and tables, and the plots (the metrics are [`crate::metrics`]).
 
 pub mod accuracy;
 pub mod analysis;
@@ -8,7 +8,6 @@ pub mod conformal;
 #[cfg(feature = "onnx")]
 pub mod dataset;
 pub mod folder;
-pub mod metrics;
 pub mod plots;
 pub mod protocol;
 pub mod records;

@@ -39,9 +39,9 @@ use super::analysis::{
     self, by_visibility, methods_at, pooled, pr_curve, roc_curve, Pooled, SampleEfficiency,
     VisibilityTable,
 };
-use super::metrics::{auprc, auroc, ece};
 use super::records::Record;
 use super::report::Report;
+use crate::metrics::{auprc, auroc, ece};
 
 /// Size of a single-chart plot (ROC, PR, sample efficiency, visibility), px (width, height).
 pub const CHART_SIZE_PX: (u32, u32) = (960, 720);

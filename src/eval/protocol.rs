@@ -11,8 +11,8 @@ use rand::SeedableRng;
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use super::metrics::{auprc, auroc, ece, Confusion};
-use crate::detector::{Detector, TrainingInfo};
+use crate::detector::{Detector, Regularisation, TrainingInfo};
+use crate::metrics::{auprc, auroc, ece, Confusion};
 
 /// Fold of each of `n` samples: a seeded permutation dealt round-robin into `k` folds (sizes
 /// differ by at most one).
@@ -161,6 +161,7 @@ pub fn reverse_kfold(
     k: usize,
     tau_deg: f64,
     method: &str,
+    regularisation: Regularisation,
 ) -> ProtocolOutcome {
     let mut per_object: BTreeMap<String, FoldMetrics> = BTreeMap::new();
     let mut pooled = FoldMetrics::default();
@@ -179,13 +180,14 @@ pub fn reverse_kfold(
                 samples: rows.len(),
                 failures: labels.iter().filter(|&&l| l).count(),
             };
-            let preds = match Detector::train(
+            let preds = match Detector::train_with(
                 object,
                 tau_deg,
                 feature_names(object),
                 &rows,
                 &labels,
                 info,
+                regularisation,
             ) {
                 Ok(det) => {
                     let mut fp = FoldPredictions::default();
@@ -301,7 +303,7 @@ mod tests {
             );
         }
         let names = |_: &str| vec!["signal".to_string(), "noise".to_string()];
-        let out = reverse_kfold(&samples, &names, 5, 5.0, "test");
+        let out = reverse_kfold(&samples, &names, 5, 5.0, "test", Regularisation::Fixed(1.0));
         assert_eq!(out.rows.len(), 4);
         let all = out.rows.iter().find(|r| r.object == "all").unwrap();
         assert!(all.auroc.mean > 0.85, "{all:?}");

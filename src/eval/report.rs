@@ -11,6 +11,7 @@ use serde::Serialize;
 use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
 use super::records::Record;
 use crate::conformal::PoseSpread;
+use crate::detector::Regularisation;
 use crate::features::{feature_names, full_feature_names, max_uncertainty};
 
 /// A failure-detection method of the report.
@@ -26,15 +27,19 @@ pub enum Method {
     /// Meta Pose-Full: render-free features plus render and mask consistency
     /// (`Record::render`).
     MetaPoseFull,
+    /// Render-free Meta Pose with C chosen per object and fold by inner 3-fold cross-validation
+    /// on the training fold (not in the paper: an extra row beside its C = 1).
+    MetaPoseCv,
 }
 
 impl Method {
     /// Every method, in the report's order (the paper's table rows).
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 5] = [
         Method::MaxConfidence,
         Method::Conformal,
         Method::MetaPose,
         Method::MetaPoseFull,
+        Method::MetaPoseCv,
     ];
 
     /// The method of a name ([`Method::name`]).
@@ -49,13 +54,22 @@ impl Method {
             Method::MaxConfidence => "max-confidence",
             Method::Conformal => "conformal",
             Method::MetaPoseFull => "metapose-full",
+            Method::MetaPoseCv => "metapose-cv",
+        }
+    }
+
+    /// How this method's logistic regression sets C.
+    pub fn regularisation(&self) -> Regularisation {
+        match self {
+            Method::MetaPoseCv => Regularisation::InnerCv { folds: 3 },
+            _ => Regularisation::Fixed(1.0),
         }
     }
 
     /// The feature column names of this method for an object with `k` keypoints.
     pub fn columns(&self, k: usize) -> Vec<String> {
         match self {
-            Method::MetaPose => feature_names(k),
+            Method::MetaPose | Method::MetaPoseCv => feature_names(k),
             Method::MaxConfidence => vec!["u_max".to_string()],
             Method::Conformal => PoseSpread::NAMES.iter().map(|s| s.to_string()).collect(),
             Method::MetaPoseFull => full_feature_names(k),
@@ -66,7 +80,7 @@ impl Method {
     /// when the record has no pose or its features cannot be computed.
     pub fn row(&self, r: &Record, model: &[Vector3<f64>]) -> Option<Vec<f64>> {
         match self {
-            Method::MetaPose => r.features(model),
+            Method::MetaPose | Method::MetaPoseCv => r.features(model),
             Method::MaxConfidence => Some(vec![max_uncertainty(
                 &r.keypoints.iter().map(|k| k[2]).collect::<Vec<_>>(),
             )]),
@@ -202,7 +216,14 @@ pub fn evaluate(
                     continue;
                 }
                 let names = |o: &str| columns.get(o).cloned().unwrap_or_default();
-                let out = reverse_kfold(&samples, &names, settings.folds, tau, method.name());
+                let out = reverse_kfold(
+                    &samples,
+                    &names,
+                    settings.folds,
+                    tau,
+                    method.name(),
+                    method.regularisation(),
+                );
                 if !sym {
                     let key = format!("{}@{}", method.name(), tau);
                     for (object, preds) in &out.predictions {
