@@ -27,7 +27,7 @@ import torch.nn.functional as F
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import data as D  # noqa: E402
 import geometry as geo  # noqa: E402
-from model import HourglassNet, n_params  # noqa: E402
+from model import build_network, n_params  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -44,6 +44,9 @@ def parse_args(argv=None):
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--weight-decay", type=float, default=1e-4)
     ap.add_argument("--warmup-steps", type=int, default=200)
+    ap.add_argument("--schedule", default="cosine", choices=["cosine", "wsd"],
+                    help="cosine after warm-up, or warmup-stable-decay (constant, then anneal)")
+    ap.add_argument("--anneal-frac", type=float, default=0.2, help="wsd: share of the steps that anneal")
     ap.add_argument("--input-size", type=int, default=128)
     ap.add_argument("--heatmap-size", type=int, default=32)
     ap.add_argument("--sigma", type=float, default=1.25, help="target Gaussian, heatmap cells")
@@ -59,8 +62,20 @@ def parse_args(argv=None):
                          "threads and keep the faster: with other jobs on the 2 cores, 1 thread is faster)")
     ap.add_argument("--workers", type=int, default=1, help="data loader processes (0 = in the main process)")
     ap.add_argument("--stem", default="light", choices=["light", "full"])
-    ap.add_argument("--no-bf16", action="store_true")
+    ap.add_argument("--no-bf16", action="store_true", help="same as --precision fp32")
+    ap.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
+                    help="auto: time a few steps of each at the start and keep the faster "
+                         "(bf16 autocast is ~11x slower than fp32 on CPUs without AVX-512-bf16/AMX)")
+    ap.add_argument("--arch", default="hourglass", choices=["hourglass", "lite0-fpn"])
+    ap.add_argument("--backbone-lr", type=float, default=0.0,
+                    help="learning rate of a pretrained backbone (0 = --lr)")
+    ap.add_argument("--no-pretrained", action="store_true", help="lite0-fpn from random weights")
+    ap.add_argument("--train-eval", type=int, default=400,
+                    help="training instances measured like the val ones each epoch (under/overfit)")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
+    ap.add_argument("--stop-after-minutes", type=float, default=0.0,
+                    help="end this stint after so many minutes of training, with a checkpoint "
+                         "(resume with --resume); 0 = run to the last epoch")
     ap.add_argument("--log-every", type=int, default=20)
     ap.add_argument("--max-steps", type=int, default=0, help="stop after this many steps in total (smoke tests)")
     ap.add_argument("--no-export", action="store_true")
@@ -70,11 +85,22 @@ def parse_args(argv=None):
     return ap.parse_args(argv)
 
 
-def lr_lambda_factory(warmup, total):
+def lr_lambda_factory(warmup, total, schedule="cosine", anneal_frac=0.2):
+    """Learning-rate factor of global step `step`: linear warm-up, then either one cosine to 2 %
+    over the rest ("cosine") or warmup-stable-decay ("wsd": constant until the last
+    `anneal_frac` of the steps, then a cosine to 2 %). WSD keeps the rate flat for most of a long
+    run, so that the run can be stopped, resumed or extended (raise --epochs) without bending the
+    schedule that came before, and only the final stint anneals."""
     def f(step):
         if step < warmup:
             return (step + 1) / warmup
-        p = min(1.0, (step - warmup) / max(1, total - warmup))
+        if schedule == "wsd":
+            start = warmup + (1.0 - anneal_frac) * max(1, total - warmup)
+            if step < start:
+                return 1.0
+            p = min(1.0, (step - start) / max(1.0, total - start))
+        else:
+            p = min(1.0, (step - warmup) / max(1, total - warmup))
         return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p))
     return f
 
@@ -93,11 +119,12 @@ class Validator:
     """PCK@5 px / mean px error in image pixels and confidence by keypoint visibility, on
     held-out instances, with the clean GT box and with a fixed-seed detector-noise box."""
 
-    def __init__(self, maker, val, args):
+    def __init__(self, maker, val, args, limit=None, salt=11):
         self.maker = maker
-        rng = np.random.default_rng([args.seed, 11])
-        if len(val) > args.val_max:
-            val = [val[i] for i in sorted(rng.choice(len(val), args.val_max, replace=False))]
+        rng = np.random.default_rng([args.seed, salt])
+        limit = args.val_max if limit is None else limit
+        if len(val) > limit:
+            val = [val[i] for i in sorted(rng.choice(len(val), limit, replace=False))]
         self.val = val
         self.items = []
         for inst in val:
@@ -126,10 +153,10 @@ class Validator:
                     img = self.maker.cache.get(inst.rgb_path)
                     xs.append(D.normalise(geo.resample_crop(img, *box, self.maker.N)))
                     crops.append(box)
-                x = torch.from_numpy(np.stack(xs)).contiguous(memory_format=torch.channels_last)
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+                x = torch.from_numpy(np.stack(xs)).to(DEVICE).contiguous(memory_format=torch.channels_last)
+                with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
                     hm = net(x)
-                hm = hm.float().numpy()
+                hm = hm.float().cpu().numpy()
                 for n, (inst, uv, vis) in enumerate(chunk):
                     o = self.maker.objects[inst.obj_id]
                     h = hm[n, o.channel_start:o.channel_start + o.channel_count]
@@ -144,6 +171,7 @@ class Validator:
                     occl.append(np.full(len(e), 1.0 - inst.visib_fract))
             e, c, v, oc = (np.concatenate(a) for a in (errs, confs, viss, occl))
             r = {
+                "pck2": float((e <= 2).mean()),
                 "pck5": float((e <= 5).mean()),
                 "pck5_visible": float((e[v] <= 5).mean()) if v.any() else None,
                 "pck5_occluded": float((e[~v] <= 5).mean()) if (~v).any() else None,
@@ -226,6 +254,61 @@ class ThreadTuner:
             self.times[torch.get_num_threads()].append(dt)
 
 
+# CUDA when a GPU is at hand (the same script and checkpoints on either), else the CPU.
+DEVICE = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def cpu_flags():
+    """The lscpu model name and the vector / matrix extensions that decide bf16 speed."""
+    try:
+        info = open("/proc/cpuinfo").read()
+    except OSError:
+        return "unknown CPU"
+    model = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")), "?")
+    flags = next((ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags")), [])
+    keep = sorted({f for f in flags if f.startswith(("avx512", "amx", "avx2", "avx_vnni"))})
+    return f"{model}; {' '.join(keep) or 'no AVX2/AVX-512/AMX'}"
+
+
+def pick_precision(net, maker, train, args, C, steps=3):
+    """Times `steps` optimiser steps (after one warm-up) in fp32 and in bf16 autocast, both
+    channels_last, on a real batch, and returns whether bf16 is faster. The weights are
+    restored afterwards, so the run itself is unchanged by the probe."""
+    import copy
+    saved = copy.deepcopy(net.state_dict())
+    rng = np.random.default_rng([args.seed, 99])
+    insts = [train[i] for i in rng.choice(len(train), min(args.batch, len(train)), replace=False)]
+    x, g, chan = maker.batch_compact(insts, rng, augment=True)
+    x = torch.from_numpy(x).to(DEVICE).contiguous(memory_format=torch.channels_last)
+    y, mask = D.expand_targets(torch.from_numpy(g), torch.from_numpy(chan), C)
+    y, mask = y.to(DEVICE), mask.to(DEVICE)
+    probe_opt = torch.optim.SGD(net.parameters(), lr=0.0)
+    times = {}
+    for bf16 in (False, True):
+        ts = []
+        for k in range(steps + 1):
+            if bf16 and len(ts) == 1 and ts[0] > 2 * times[False]:
+                break  # clearly slower: no need to time more of it
+            t0 = time.time()
+            with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=bf16):
+                outs = net(x, all_stacks=True)
+            loss = sum(masked_mse(o.float(), y, mask, args.fg_weight) for o in outs)
+            probe_opt.zero_grad(set_to_none=True)
+            loss.backward()
+            probe_opt.step()
+            if DEVICE.type == "cuda":
+                torch.cuda.synchronize()
+            if k:
+                ts.append(time.time() - t0)
+        times[bf16] = float(np.median(ts))
+    net.load_state_dict(saved)
+    net.zero_grad(set_to_none=True)
+    print(f"cpu: {cpu_flags()}", flush=True)
+    print(f"precision probe (batch {args.batch}, median of up to {steps} steps after a warm-up): "
+          f"fp32 {times[False]:.2f} s/step, bf16 {times[True]:.2f} s/step", flush=True)
+    return times[True] < times[False]
+
+
 def save_ckpt(path, state):
     tmp = path + ".tmp"
     torch.save(state, tmp)
@@ -248,25 +331,34 @@ def main(argv=None):
     if not train:
         sys.exit("no training instances")
     maker = D.CropMaker(objects, C, args.input_size, args.heatmap_size, args.sigma)
-    net = HourglassNet(C, stacks=args.stacks, ch=args.channels, stem=args.stem)
-    print(f"model: {n_params(net)/1e6:.3f} M parameters", flush=True)
-    net = net.to(memory_format=torch.channels_last)
-    opt = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    net = build_network(args.arch, C, stacks=args.stacks, ch=args.channels, stem=args.stem,
+                        stride=args.input_size // args.heatmap_size, pretrained=not args.no_pretrained)
+    print(f"model: {args.arch}, {n_params(net)/1e6:.3f} M parameters", flush=True)
+    net = net.to(DEVICE).to(memory_format=torch.channels_last)
+    print(f"device: {DEVICE}", flush=True)
+    if hasattr(net, "backbone_parameters") and args.backbone_lr > 0:
+        bb = {id(p) for p in net.backbone_parameters()}
+        groups = [{"params": [p for p in net.parameters() if id(p) in bb], "lr": args.backbone_lr},
+                  {"params": [p for p in net.parameters() if id(p) not in bb], "lr": args.lr}]
+    else:
+        groups = [{"params": list(net.parameters()), "lr": args.lr}]
+    opt = torch.optim.AdamW(groups, lr=args.lr, weight_decay=args.weight_decay)
     per_epoch = len(train) if args.samples_per_epoch <= 0 else min(args.samples_per_epoch, len(train))
     steps_per_epoch = max(1, per_epoch // args.batch)
     total_steps = steps_per_epoch * args.epochs
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda_factory(args.warmup_steps, total_steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lr_lambda_factory(args.warmup_steps, total_steps, args.schedule, args.anneal_frac))
     epoch, step, gstep = 0, 0, 0
     history, best = [], {"pck5": -1.0, "epoch": -1}
     last_path = os.path.join(args.out, "last.pt")
     if args.init and not args.resume:
-        ck = torch.load(args.init, weights_only=False)
+        ck = torch.load(args.init, weights_only=False, map_location="cpu")
         net.load_state_dict(ck["model"])
         prior = ck.get("config", {}).get("args", {})
         print(f"initialised from {args.init} (its run: {ck.get('global_step', '?')} steps of batch "
               f"{prior.get('batch', '?')})", flush=True)
     if args.resume:
-        ck = torch.load(last_path, weights_only=False)
+        ck = torch.load(last_path, weights_only=False, map_location="cpu")
         net.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
@@ -282,6 +374,15 @@ def main(argv=None):
               "channels": C, "params": n_params(net), "torch": str(torch.__version__)}
     json.dump(config, open(os.path.join(args.out, "config.json"), "w"), indent=1)
     validator = Validator(maker, val, args) if val else None
+    train_probe = Validator(maker, train, args, limit=args.train_eval, salt=17) if args.train_eval > 0 else None
+    if args.no_bf16:
+        args.precision = "fp32"
+    if args.precision == "auto":
+        use_bf16 = pick_precision(net, maker, train, args, C)
+    else:
+        use_bf16 = args.precision == "bf16"
+    print(f"precision: {'bf16 autocast' if use_bf16 else 'fp32'}, channels_last", flush=True)
+    args.precision_used = "bf16 autocast, channels_last" if use_bf16 else "fp32, channels_last"
 
     def state():
         return {"model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
@@ -300,6 +401,7 @@ def main(argv=None):
     net.train()
     tuner = ThreadTuner(args.threads == "auto")
     last_ckpt = time.time()
+    t_stint = time.time()
     t_log, n_log, loss_acc = time.time(), 0, 0.0
     while epoch < args.epochs:
         order = D.epoch_order(train, args.seed, epoch)[:steps_per_epoch * args.batch]
@@ -313,8 +415,9 @@ def main(argv=None):
             t_step = time.time()
             tuner.before(gstep)
             y, mask = D.expand_targets(g, chan, C)
-            x = x.contiguous(memory_format=torch.channels_last)
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
+            y, mask = y.to(DEVICE), mask.to(DEVICE)
+            x = x.to(DEVICE).contiguous(memory_format=torch.channels_last)
+            with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
                 outs = net(x, all_stacks=True)
             loss = sum(masked_mse(o.float(), y, mask, args.fg_weight) for o in outs)
             opt.zero_grad(set_to_none=True)
@@ -337,12 +440,14 @@ def main(argv=None):
                 print(f"epoch {epoch} step {step}/{steps_per_epoch} loss {loss_acc / n_log:.3e} "
                       f"lr {rec['lr']:.2e} {ips:.1f} img/s  ETA {eta:.1f} min", flush=True)
                 t_log, n_log, loss_acc = time.time(), 0, 0.0
+            if args.stop_after_minutes and time.time() - t_stint > args.stop_after_minutes * 60:
+                stop["flag"] = True
             if time.time() - last_ckpt > args.ckpt_minutes * 60 or stop["flag"]:
                 save_ckpt(last_path, state())
                 last_ckpt = time.time()
                 print(f"checkpoint {last_path} (epoch {epoch} step {step})", flush=True)
             if stop["flag"]:
-                print("stopped by signal; resume with --resume", flush=True)
+                print("stopped (signal or --stop-after-minutes); resume with --resume", flush=True)
                 del loader
                 return
             if args.max_steps and gstep >= args.max_steps:
@@ -357,6 +462,11 @@ def main(argv=None):
             t0 = time.time()
             rec["val"] = validator.run(net, use_bf16)
             rec["val_s"] = time.time() - t0
+        if train_probe is not None:
+            rec["train_probe"] = train_probe.run(net, use_bf16)["gt_box"]
+            tp = rec["train_probe"]
+            print(f"TRAIN epoch {epoch}: gt-box PCK@2 {tp['pck2']:.3f} PCK@5 {tp['pck5']:.3f} "
+                  f"median {tp['median_px']:.2f} px", flush=True)
             g = rec["val"]["gt_box"]
             nb = rec["val"]["noisy_box"]
             print(f"VAL epoch {epoch}: gt-box PCK@5 {g['pck5']:.3f} (vis {g['pck5_visible']}, occ {g['pck5_occluded']}) "

@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The long run of the study's winning recipe (train/STUDY.md), in stints that survive sessions
+# and machines. Schedule: warm-up, constant learning rate, final anneal (--schedule wsd) over
+# EPOCHS x SPE crops planned for the whole budget; each stint trains for STINT_MINUTES, ends
+# itself with a checkpoint, copies it and the metrics to train/checkpoints/ and commits them, so
+# that the next stint, here or on a fresh clone, continues exactly where this one stopped.
+#   train/long.sh                    # one stint in the foreground (nohup it for a long one)
+#   STINT_MINUTES=0 train/long.sh    # run to the end of the schedule
+# On a GPU machine the same script runs unchanged (train.py trains on CUDA when a GPU is at hand;
+# checkpoints load on either).
+# Data: the 200-scene train split of /tmp/testbed (docs/testbed.md), remade by SYNTH_CMD.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PY:-/work/trainvenv/bin/python}
+NAME=${NAME:-long-lite0-fpn}
+RUN=train/runs/$NAME
+DATA=${DATA:-/tmp/testbed}
+EPOCHS=${EPOCHS:-60}
+SPE=${SPE:-10000}
+STINT_MINUTES=${STINT_MINUTES:-60}
+RECIPE=${RECIPE:-"--arch lite0-fpn --lr 1e-3 --backbone-lr 2e-4"}
+SYNTH_CMD="metapose synth --out /tmp/testbed --split train --scenes 200 --images-per-scene 25 --seed 2000 --models models"
+CKPT=train/checkpoints/$NAME-last.pt
+METRICS=train/checkpoints/$NAME-metrics.jsonl
+export OMP_WAIT_POLICY=PASSIVE
+[ -d "$DATA/train" ] || { echo "no $DATA/train: run $SYNTH_CMD"; exit 1; }
+mkdir -p "$RUN" train/logs
+resume=""
+if [ -f "$RUN/last.pt" ]; then
+  resume="--resume"
+elif [ -f "$CKPT" ]; then
+  # A fresh machine: continue from the committed checkpoint.
+  cp "$CKPT" "$RUN/last.pt"
+  [ -f "$METRICS" ] && cp "$METRICS" "$RUN/metrics.jsonl"
+  resume="--resume"
+fi
+nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --samples-per-epoch "$SPE" \
+  --batch 16 --fg-weight 10 --warmup-steps 300 --schedule wsd --anneal-frac 0.15 --val-max 400 \
+  --train-eval 400 --ckpt-minutes 10 --stop-after-minutes "$STINT_MINUTES" --no-export --seed 2026 \
+  $RECIPE $resume ${EXTRA:-} >> "train/logs/$NAME.log" 2>&1
+cp "$RUN/last.pt" "$CKPT"
+cp "$RUN/metrics.jsonl" "$METRICS"
+git add -f "$CKPT" "$METRICS"
+git commit -q -m "keypoints long run $NAME: stint to $(grep -c '^VAL' "train/logs/$NAME.log") validated epochs, checkpoint and metrics" -- "$CKPT" "$METRICS" \
+  && echo "committed $CKPT"
+if grep -q "^training finished" "train/logs/$NAME.log"; then
+  echo "schedule complete: RUN=$RUN train/finish.sh exports the best epoch"
+fi
