@@ -11,18 +11,21 @@ use std::process::Command;
 
 use serde_json::Value;
 
-fn run(args: &[&str]) -> String {
+/// Runs metapose; returns (stdout, stderr).
+fn run_logged(args: &[&str]) -> (String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_metapose"))
         .args(args)
         .current_dir(common::repo())
+        .env("RUST_LOG", "metapose=info")
         .output()
         .expect("metapose runs");
-    assert!(
-        out.status.success(),
-        "metapose {args:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).to_string()
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "metapose {args:?} failed:\n{err}");
+    (String::from_utf8_lossy(&out.stdout).to_string(), err)
+}
+
+fn run(args: &[&str]) -> String {
+    run_logged(args).0
 }
 
 #[test]
@@ -167,9 +170,20 @@ fn eval_scores_every_detection_and_caches_records() {
             "{rt:?}"
         );
     }
-    // Second run reuses the records (and gives the same report).
+    // Second run reuses the records: a logged cache hit, the cache key left untouched (a miss
+    // rewrites it), and the same report.
+    let modified = |name: &str| {
+        std::fs::metadata(report.join(name))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let before = modified("records.key.json");
     let t0 = std::time::Instant::now();
-    run(&eval_args);
+    let (_, log) = run_logged(&eval_args);
+    assert!(log.contains("records cache hit"), "{log}");
+    assert!(!log.contains("records cache miss"), "{log}");
+    assert_eq!(modified("records.key.json"), before);
     let again: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).unwrap())
             .unwrap();

@@ -64,11 +64,11 @@ fn projection_and_undistortion_match_opencv() {
             "D = {d:?}: max |Δ| projection {worst_proj:.2e} px, undistortion {worst_undist:.2e} px"
         );
         assert!(
-            worst_proj < 1e-6,
+            worst_proj < 1e-12,
             "projection differs from OpenCV by {worst_proj} px"
         );
         assert!(
-            worst_undist < 1e-6,
+            worst_undist < 1e-12,
             "undistortion differs from OpenCV by {worst_undist} px"
         );
     }
