@@ -35,8 +35,10 @@ declare -A SOLVER=(
   [solver-thr4]="--reprojection-px 4"
   [solver-thr12]="--reprojection-px 12"
   [solver-conf0.1]="--min-confidence 0.1"
+  [solver-weighted-thr4]="--pnp-weights confidence --reprojection-px 4"
+  [solver-weighted-thr6]="--pnp-weights confidence --reprojection-px 6"
 )
-SOLVER_ORDER=(solver-paper solver-weighted solver-thr4 solver-thr12 solver-conf0.1)
+SOLVER_ORDER=(solver-paper solver-weighted solver-thr4 solver-thr12 solver-conf0.1 solver-weighted-thr4 solver-weighted-thr6)
 
 evaluate() {  # card report [extra eval flags]
   local card=$1 report=$2; shift 2

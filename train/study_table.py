@@ -1,7 +1,8 @@
 """Prints the recipe study's table (train/STUDY.md's body) from train/runs/study-*/:
 per arm the last epoch's train-probe and val PCK@2 / PCK@5 and median px (GT boxes), the val
-PCK@5 with noisy boxes, the median training throughput, and the pose failure rates on the val
-split through the Rust pipeline (`metapose eval`, report.json, object "all")."""
+PCK@5 with noisy boxes, the median training throughput, and the pose failure rates ε5 / ε10 on
+the val split through the Rust pipeline (`metapose eval`, 5 % box noise; every detection,
+one without a pose counting as a failure), with the median rotation error of the posed ones."""
 
 import glob
 import json
@@ -10,11 +11,11 @@ import statistics
 import sys
 
 
-def failure_rate(report, tau):
-    for r in report["results"]:
-        if r["tau_deg"] == tau and r["object"] == "all" and r["method"] == "metapose":
-            return r["failure_rate"]
-    return None
+def eps(report, tau):
+    """ε_τ over every detection (one without a pose counts as a failure), the report's
+    accuracy table's "all" row, as the README's per-occlusion table."""
+    row = report["accuracy"][-1]
+    return row[f"eps{int(tau)}"]
 
 
 def fmt(v, spec=".3f"):
@@ -52,12 +53,13 @@ def main(root="train/runs"):
             fmt(tp.get("pck2")), fmt(tp.get("pck5")), fmt(tp.get("median_px"), ".1f"),
             fmt(g.get("pck2")), fmt(g.get("pck5")), fmt(g.get("median_px"), ".1f"), fmt(nb.get("pck5")),
             curve,
-            fmt(failure_rate(rep, 5) if rep else None), fmt(failure_rate(rep, 10) if rep else None),
+            fmt(eps(rep, 5) if rep else None), fmt(eps(rep, 10) if rep else None),
+            fmt(rep["accuracy"][-1]["median_rot_deg"], ".1f") if rep else "–",
             str(rep["scored"]) + "/" + str(rep["detections"]) if rep else "–",
         ])
     head = ["arm", "M params", "crops", "crops/s", "train PCK@2", "train PCK@5", "train median px",
             "val PCK@2", "val PCK@5", "val median px", "val PCK@5 noisy box", "val PCK@5 by epoch",
-            "val ε5", "val ε10", "scored/detections"]
+            "val ε5", "val ε10", "val median rot. err. °", "posed/detections"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for r in rows:
