@@ -2,7 +2,7 @@
 # Stage 3 of the keypoint network (issue 4): the 1-stack hourglass-lite of kp2.sh, continued from
 # kp2's last weights (train/checkpoints/kp2-testbed-s2000-last.pt) with a fresh warmup + cosine
 # schedule over 35 epochs x 10000 crops (350 k crops, ~1 h 45 min of this 2-core CPU alone). It
-# ran across two sessions: started with a 100-epoch schedule, stopped at epoch 14 step 399, and
+# ran in two parts: started with a 100-epoch schedule, stopped at epoch 14 step 399, and
 # resumed with EPOCHS=35 (the learning rate dropped there from 9.5e-4 to 6.4e-4 and followed the shorter cosine), the
 # schedule below; the best epoch (32) is models/keypoints.onnx.
 #   train/kp3.sh            # start

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The long run of the study's winning recipe (train/STUDY.md), in stints that survive sessions
+# The long run of the study's winning recipe (train/STUDY.md), in stints that survive restarts
 # and machines. Schedule: warm-up, constant learning rate, final anneal (--schedule wsd) over
 # EPOCHS x SPE crops planned for the whole budget; each stint trains for STINT_MINUTES, ends
 # itself with a checkpoint, copies it and the metrics to train/checkpoints/ and commits them, so
