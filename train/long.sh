@@ -6,6 +6,8 @@
 # that the next stint, here or on a fresh clone, continues exactly where this one stopped.
 #   train/long.sh                    # one stint in the foreground (nohup it for a long one)
 #   STINT_MINUTES=0 train/long.sh    # run to the end of the schedule
+# A local run resumes exactly from train/runs/$NAME/last.pt; a fresh clone resumes from the
+# committed checkpoint, which has no optimiser moments (they restart from zero).
 # On a GPU machine the same script runs unchanged (train.py trains on CUDA when a GPU is at hand;
 # checkpoints load on either).
 # Data: the 200-scene train split of /tmp/testbed (docs/testbed.md), remade by SYNTH_CMD.
@@ -38,7 +40,9 @@ nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --
   --batch 16 --fg-weight 10 --warmup-steps 300 --schedule wsd --anneal-frac 0.15 --val-max 400 \
   --train-eval 400 --ckpt-minutes 10 --stop-after-minutes "$STINT_MINUTES" --no-export --seed 2026 \
   $RECIPE $resume ${EXTRA:-} >> "train/logs/$NAME.log" 2>&1
-cp "$RUN/last.pt" "$CKPT"
+# The committed copy drops the AdamW moments (2/3 of the file): weights, schedule position, RNG
+# and history stay, so a fresh machine resumes at the same step with restarted moments.
+"$PY" -c 'import sys, torch; ck = torch.load(sys.argv[1], weights_only=False); ck.pop("optimizer", None); torch.save(ck, sys.argv[2])' "$RUN/last.pt" "$CKPT"
 cp "$RUN/metrics.jsonl" "$METRICS"
 git add -f "$CKPT" "$METRICS"
 git commit -q -m "keypoints long run $NAME: stint to $(grep -c '^VAL' "train/logs/$NAME.log") validated epochs, checkpoint and metrics" -- "$CKPT" "$METRICS" \

@@ -360,7 +360,11 @@ def main(argv=None):
     if args.resume:
         ck = torch.load(last_path, weights_only=False, map_location="cpu")
         net.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
+        if "optimizer" in ck:
+            opt.load_state_dict(ck["optimizer"])
+        else:
+            # A committed (light) checkpoint keeps no AdamW moments: they restart from zero.
+            print("checkpoint has no optimiser state: AdamW moments restart", flush=True)
         sched.load_state_dict(ck["scheduler"])
         torch.set_rng_state(ck["torch_rng"])
         epoch, step, gstep = ck["epoch"], ck["step"], ck["global_step"]
