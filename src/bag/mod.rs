@@ -377,6 +377,24 @@ struct Definitions {
     channels: BTreeMap<u16, ChannelInfo>,
 }
 
+/// Files a definition under its id; a repeat must be identical (the summary section repeats
+/// them), a different one is damage.
+fn define<T: PartialEq>(
+    map: &mut BTreeMap<u16, T>,
+    id: u16,
+    info: T,
+    what: &str,
+) -> Result<(), String> {
+    match map.get(&id) {
+        Some(known) if *known != info => Err(format!("{what} {id} redefined differently")),
+        Some(_) => Ok(()),
+        None => {
+            map.insert(id, info);
+            Ok(())
+        }
+    }
+}
+
 impl Definitions {
     /// Checks, parses and files one record.
     fn file(&mut self, opcode: u8, body: &[u8]) -> Result<Step, String> {
@@ -399,15 +417,7 @@ impl Definitions {
                     name: header.name.as_str().into(),
                     data: data.as_ref().into(),
                 };
-                match self.schemas.get(&header.id) {
-                    Some(known) if *known != info => {
-                        return Err(format!("schema {} redefined differently", header.id))
-                    }
-                    Some(_) => {}
-                    None => {
-                        self.schemas.insert(header.id, info);
-                    }
-                }
+                define(&mut self.schemas, header.id, info, "schema")?;
             }
             mcap::records::Record::Channel(ch) => {
                 let (type_name, schema) = if ch.schema_id == 0 {
@@ -427,15 +437,7 @@ impl Definitions {
                     schema,
                     encoding: ch.message_encoding.as_str().into(),
                 };
-                match self.channels.get(&ch.id) {
-                    Some(known) if *known != info => {
-                        return Err(format!("channel {} redefined differently", ch.id))
-                    }
-                    Some(_) => {}
-                    None => {
-                        self.channels.insert(ch.id, info);
-                    }
-                }
+                define(&mut self.channels, ch.id, info, "channel")?;
             }
             mcap::records::Record::Message { header, data } => {
                 let info = self.channels.get(&header.channel_id).ok_or_else(|| {
