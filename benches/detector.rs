@@ -97,7 +97,7 @@ fn bench_object(k: usize) -> f64 {
 
 #[cfg(feature = "onnx")]
 fn network_per_crop_us() -> Option<f64> {
-    use metapose::keypoints::KeypointNetwork;
+    use metapose::keypoints::{KeypointModel, KeypointNetwork};
     let card = std::env::var_os("METAPOSE_CARD").map_or_else(
         || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/keypoints.yaml"),
         std::path::PathBuf::from,

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use metapose::keypoints::{CropRequest, KeypointNetwork, RgbView};
+use metapose::keypoints::{CropRequest, KeypointModel, KeypointNetwork, RgbView};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

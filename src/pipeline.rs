@@ -12,11 +12,12 @@ use crate::camera::Camera;
 use crate::detector::{DetectorError, DetectorFile};
 #[cfg(feature = "render")]
 use crate::features::extend_with_render_check;
-use crate::features::{render_free_into, FeatureInput, RenderCheck};
+use crate::features::{render_free_into, FeatureError, FeatureInput, RenderCheck};
 use crate::geometry::Pose;
-use crate::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
+use crate::keypoints::{CropError, CropRequest, CropWindow, KeypointModel, NetworkError, RgbView};
 use crate::mask::LabelImage;
-use crate::pnp::{solve_ransac, PnpParams, PnpProblem};
+use crate::pnp::{solve_ransac, PnpError, PnpParams, PnpProblem};
+use crate::sync::DropReason;
 
 /// A 2D detection box entering the pipeline.
 #[derive(Debug, Clone, PartialEq)]
@@ -42,8 +43,10 @@ pub struct Frame<'a> {
 }
 
 /// Why a detection was not scored (or `Ok`).
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
-#[serde(rename_all = "snake_case", tag = "status", content = "reason")]
+///
+/// On the wire (records.jsonl's `status` / `reason`, `PoseFailure.status` / `reason`) a status
+/// is its [`Status::name`] and its [`Status::reason`] text.
+#[derive(Debug, Clone, PartialEq)]
 pub enum Status {
     /// Scored: pose, failure probability and verdict are set.
     Ok,
@@ -52,24 +55,84 @@ pub enum Status {
     /// The network does not know the object.
     UnknownObject,
     /// The box cannot be cropped (no area, off the image, non-finite).
-    BadBox(String),
+    BadBox(CropError),
     /// Fewer than 4 keypoints above the confidence threshold.
     TooFewKeypoints,
     /// PnP failed (degenerate keypoints, no consensus, …).
-    PnpFailed(String),
-    /// Features could not be computed.
-    FeatureFailed(String),
+    PnpFailed(PnpError),
+    /// Features (or the score on them) could not be computed.
+    FeatureFailed(FeatureFailure),
     /// The frame's inputs could not be used (undecodable image, no camera info, no image for
-    /// these detections); the text starts with the specific reason.
-    BadInput(String),
+    /// these detections, …).
+    BadInput {
+        /// Which input, and what was wrong with it.
+        reason: InputReason,
+        /// Human-readable detail.
+        detail: String,
+    },
+}
+
+/// Why a frame's inputs could not be used: the specific reason of [`Status::BadInput`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum InputReason {
+    /// The image message could not be decoded (encoding, size).
+    BadImage,
+    /// The camera info could not be turned into a camera model.
+    BadCameraInfo,
+    /// No camera info near the image's stamp.
+    NoCameraInfo,
+    /// The matcher dropped the detections (no image matched them, or a full queue).
+    Dropped(DropReason),
+    /// A newer frame arrived while the network was busy (live node only).
+    StaleFrame,
+    /// The network failed on the whole frame.
+    NetworkFailed,
+}
+
+impl InputReason {
+    /// The reason's name in counters and on the wire (`no_camera_info`, `queue_full`, …).
+    pub fn name(self) -> &'static str {
+        match self {
+            InputReason::BadImage => "bad_image",
+            InputReason::BadCameraInfo => "bad_camera_info",
+            InputReason::NoCameraInfo => "no_camera_info",
+            InputReason::Dropped(d) => d.name(),
+            InputReason::StaleFrame => "stale_frame",
+            InputReason::NetworkFailed => "network_failed",
+        }
+    }
+}
+
+/// Why the features of a posed detection, or its score, could not be computed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FeatureFailure {
+    /// The render-free features.
+    #[error(transparent)]
+    Features(#[from] FeatureError),
+    /// Meta Pose-Full's render and mask features.
+    #[error("full features: {0}")]
+    FullFeatures(FeatureError),
+    /// Meta Pose-Full's render check (its error's text: render errors are not `Clone`).
+    #[error("render check: {0}")]
+    RenderCheck(String),
+    /// The detector refused the feature row (its error's text).
+    #[error("{0}")]
+    Detector(String),
 }
 
 impl Status {
-    /// For [`Status::BadInput`], the specific reason's name (the text before the first `:`,
-    /// e.g. `no_camera_info`); `None` for every other status.
-    pub fn input_reason(&self) -> Option<&str> {
+    /// A status for inputs that could not be used.
+    pub fn bad_input(reason: InputReason, detail: impl Into<String>) -> Self {
+        Status::BadInput {
+            reason,
+            detail: detail.into(),
+        }
+    }
+
+    /// For [`Status::BadInput`], the specific reason; `None` for every other status.
+    pub fn input_reason(&self) -> Option<InputReason> {
         match self {
-            Status::BadInput(s) => Some(s.split(':').next().unwrap_or(s)),
+            Status::BadInput { reason, .. } => Some(*reason),
             _ => None,
         }
     }
@@ -84,7 +147,31 @@ impl Status {
             Status::TooFewKeypoints => "too_few_keypoints",
             Status::PnpFailed(_) => "pnp_failed",
             Status::FeatureFailed(_) => "feature_failed",
-            Status::BadInput(_) => "bad_input",
+            Status::BadInput { .. } => "bad_input",
+        }
+    }
+
+    /// The wire text of why (e.g. `no_camera_info: no camera info near this stamp`, or the PnP
+    /// error's message); `None` for the statuses whose name says it all.
+    pub fn reason(&self) -> Option<String> {
+        match self {
+            Status::BadBox(e) => Some(e.to_string()),
+            Status::PnpFailed(e) => Some(e.to_string()),
+            Status::FeatureFailed(e) => Some(e.to_string()),
+            Status::BadInput { reason, detail } => Some(format!("{}: {detail}", reason.name())),
+            Status::Ok | Status::NoDetector | Status::UnknownObject | Status::TooFewKeypoints => {
+                None
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Status {
+    /// The name, then the reason text when there is one (`pnp_failed: …`).
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.reason() {
+            Some(r) => write!(f, "{}: {r}", self.name()),
+            None => f.write_str(self.name()),
         }
     }
 }
@@ -219,7 +306,7 @@ impl Default for PipelineConfig {
 /// The pipeline: network, detectors and settings, reused across frames.
 #[derive(Debug)]
 pub struct Pipeline {
-    network: KeypointNetwork,
+    network: Box<dyn KeypointModel>,
     detectors: HashMap<String, DetectorFile>,
     config: PipelineConfig,
     features: Vec<f64>,
@@ -233,8 +320,10 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// A pipeline over a loaded network, without detectors (poses only).
-    pub fn new(network: KeypointNetwork, config: PipelineConfig) -> Self {
+    /// A pipeline over a loaded network (the product's is [`crate::keypoints::KeypointNetwork`]),
+    /// without detectors (poses only).
+    pub fn new(network: impl KeypointModel + 'static, config: PipelineConfig) -> Self {
+        let network: Box<dyn KeypointModel> = Box::new(network);
         let objects = network.card().objects.clone();
         let model_keypoints = network
             .card()
@@ -296,6 +385,11 @@ impl Pipeline {
         Ok(self.detectors.len())
     }
 
+    /// Adds (or replaces) the detectors of one object (`file.object`, a model-card name).
+    pub fn insert_detectors(&mut self, file: DetectorFile) {
+        self.detectors.insert(file.object.clone(), file);
+    }
+
     /// A SHA-256 digest of each loaded detector, by object name (empty without detectors).
     pub fn detector_digests(&self) -> std::collections::BTreeMap<String, String> {
         self.detectors
@@ -308,8 +402,8 @@ impl Pipeline {
     }
 
     /// The network (its card names the objects).
-    pub fn network(&self) -> &KeypointNetwork {
-        &self.network
+    pub fn network(&self) -> &dyn KeypointModel {
+        self.network.as_ref()
     }
 
     /// The settings.
@@ -344,7 +438,7 @@ impl Pipeline {
                 frame.image.width,
                 frame.image.height,
             ) {
-                results[i].status = Status::BadBox(e.to_string());
+                results[i].status = Status::BadBox(e);
                 continue;
             }
             requests.push(CropRequest {
@@ -415,7 +509,7 @@ impl Pipeline {
             let sol = match sol {
                 Ok(s) => s,
                 Err(e) => {
-                    r.status = Status::PnpFailed(e.to_string());
+                    r.status = Status::PnpFailed(e);
                     continue;
                 }
             };
@@ -432,7 +526,7 @@ impl Pipeline {
             let feat = render_free_into(&features_input, &mut self.features);
             r.timings.features_us = t2.elapsed().as_secs_f64() * 1e6;
             if let Err(e) = feat {
-                r.status = Status::FeatureFailed(e.to_string());
+                r.status = Status::FeatureFailed(e.into());
                 continue;
             }
             #[cfg(feature = "render")]
@@ -454,7 +548,7 @@ impl Pipeline {
                     observed,
                     window: pred.window,
                 };
-                match checker.check(&mut self.network, &input) {
+                match checker.check(self.network.as_mut(), &input) {
                     Ok((check, t)) => {
                         r.timings.render_us = t.render_us;
                         r.timings.render_keypoints_us = t.network_us;
@@ -465,13 +559,14 @@ impl Pipeline {
                             extend_with_render_check(&features_input, &check, &mut self.features);
                         r.render = Some(check);
                         if let Err(e) = full {
-                            r.status = Status::FeatureFailed(format!("full features: {e}"));
+                            r.status = Status::FeatureFailed(FeatureFailure::FullFeatures(e));
                             continue;
                         }
                     }
                     Err(e) => {
                         tracing::warn!(object = %obj.name, error = %e, "render check failed");
-                        r.status = Status::FeatureFailed(format!("render check: {e}"));
+                        r.status =
+                            Status::FeatureFailed(FeatureFailure::RenderCheck(e.to_string()));
                         continue;
                     }
                 }
@@ -498,10 +593,394 @@ impl Pipeline {
                     // As `Detector::is_failure`, against the threshold in force.
                     r.failed = Some(p >= threshold);
                 }
-                Err(e) => r.status = Status::FeatureFailed(e.to_string()),
+                Err(e) => r.status = Status::FeatureFailed(FeatureFailure::Detector(e.to_string())),
             }
             r.timings.detector_us = t3.elapsed().as_secs_f64() * 1e6;
         }
         Ok(results)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{Intrinsics, PlumbBob};
+    use crate::detector::{Detector, TrainingInfo};
+    use crate::geometry::{axis_angle, rotation_error_deg, translation_error_mm};
+    use crate::keypoints::card::{CropSpec, InputSpec, OutputSpec};
+    use crate::keypoints::{CardObject, KeypointPrediction, ModelCard};
+
+    const K: usize = 8;
+
+    /// A keypoint "network" that places each keypoint where the object's model keypoint projects
+    /// under a known pose (distorted pixels, as a real network sees them), plus chosen offsets.
+    #[derive(Debug)]
+    struct Placed {
+        card: ModelCard,
+        camera: Camera,
+        pose: Pose,
+        confidences: Vec<f64>,
+        offsets_px: Vec<(usize, [f64; 2])>,
+    }
+
+    impl KeypointModel for Placed {
+        fn card(&self) -> &ModelCard {
+            &self.card
+        }
+
+        fn predict(
+            &mut self,
+            image: &RgbView<'_>,
+            requests: &[CropRequest],
+        ) -> Result<Vec<KeypointPrediction>, NetworkError> {
+            requests
+                .iter()
+                .map(|r| {
+                    let window = CropWindow::from_box(
+                        r.bbox_px,
+                        self.card.crop.factor,
+                        image.width,
+                        image.height,
+                    )?;
+                    let mut keypoints_px: Vec<Point2<f64>> = self.card.objects[r.object]
+                        .keypoints()
+                        .iter()
+                        .map(|x| self.camera.project(&self.pose.transform(x)).unwrap())
+                        .collect();
+                    for (i, [du, dv]) in &self.offsets_px {
+                        keypoints_px[*i] += nalgebra::Vector2::new(*du, *dv);
+                    }
+                    Ok(KeypointPrediction {
+                        window,
+                        keypoints_px,
+                        confidences: self.confidences.clone(),
+                        mask: None,
+                    })
+                })
+                .collect()
+        }
+    }
+
+    /// One object, `cube` (BOP id 1): the 8 corners of a 80 mm cube.
+    fn card() -> ModelCard {
+        let corners = (0..K)
+            .map(|i| {
+                let c = |bit: usize| if i >> bit & 1 == 1 { 40.0 } else { -40.0 };
+                [c(0), c(1), c(2)]
+            })
+            .collect();
+        ModelCard {
+            model: "placed".into(),
+            input: InputSpec {
+                name: "input".into(),
+                height: 128,
+                width: 128,
+                channel_order: "rgb".into(),
+                mean: [0.0; 3],
+                std: [1.0; 3],
+            },
+            output: OutputSpec {
+                name: "heatmaps".into(),
+                channels: K,
+                height: 32,
+                width: 32,
+            },
+            crop: CropSpec { factor: 1.25 },
+            objects: vec![CardObject {
+                id: 1,
+                name: "cube".into(),
+                channel_start: 0,
+                channel_count: K,
+                keypoints_mm: corners,
+                extent_mm: None,
+            }],
+            mask_output: None,
+        }
+    }
+
+    fn camera() -> Camera {
+        Camera::pinhole(Intrinsics {
+            fx: 600.0,
+            fy: 600.0,
+            cx: 320.0,
+            cy: 240.0,
+            skew: 0.0,
+        })
+    }
+
+    fn pose() -> Pose {
+        Pose::new(
+            axis_angle(nalgebra::Vector3::new(1.0, 2.0, 0.5), 0.7),
+            nalgebra::Vector3::new(20.0, -10.0, 600.0),
+        )
+    }
+
+    fn placed(camera: Camera) -> Placed {
+        Placed {
+            card: card(),
+            camera,
+            pose: pose(),
+            confidences: vec![0.9; K],
+            offsets_px: Vec::new(),
+        }
+    }
+
+    fn cube(bbox_px: [f64; 4]) -> Detection2D {
+        Detection2D {
+            class_id: "cube".into(),
+            bbox_px,
+        }
+    }
+
+    const BOX: [f64; 4] = [250.0, 160.0, 140.0, 140.0];
+
+    fn run(
+        pipeline: &mut Pipeline,
+        camera: &Camera,
+        detections: &[Detection2D],
+    ) -> Vec<ObjectResult> {
+        let data = vec![0u8; 640 * 480 * 3];
+        let image = RgbView {
+            width: 640,
+            height: 480,
+            stride: 640 * 3,
+            data: &data,
+        };
+        pipeline
+            .process(&Frame {
+                image,
+                camera,
+                detections,
+                labels: None,
+            })
+            .expect("no frame-wide failure")
+    }
+
+    fn assert_pose_is(r: &ObjectResult, tolerance_deg: f64, tolerance_mm: f64) {
+        let p = r.pose.expect("a pose");
+        let rot = rotation_error_deg(&p.rotation, &pose().rotation);
+        let trans = translation_error_mm(&p.translation_mm, &pose().translation_mm);
+        assert!(rot < tolerance_deg, "rotation error {rot}°");
+        assert!(trans < tolerance_mm, "translation error {trans} mm");
+    }
+
+    #[test]
+    fn placed_keypoints_give_back_the_constructed_pose() {
+        let cam = camera();
+        let mut pipeline = Pipeline::new(placed(cam), PipelineConfig::default());
+        let r = run(&mut pipeline, &cam, &[cube(BOX)]);
+        assert_eq!(r.len(), 1);
+        // No detectors loaded: posed, not scored.
+        assert_eq!(r[0].status, Status::NoDetector);
+        assert_eq!(r[0].obj_id, Some(1));
+        assert_eq!(r[0].keypoints_used, K);
+        assert_eq!(r[0].inliers, (0..K).collect::<Vec<_>>());
+        assert_pose_is(&r[0], 1e-6, 1e-6);
+        assert!(r[0].keypoints.iter().all(|&(_, s)| s == 0.9));
+        assert_eq!((r[0].p_fail, r[0].failed), (None, None));
+    }
+
+    #[test]
+    fn distorted_keypoints_are_undistorted_before_pnp() {
+        let cam = Camera {
+            distortion: PlumbBob::from_coefficients(&[-0.25, 0.08, 0.001, -0.0005, 0.0]).unwrap(),
+            ..camera()
+        };
+        let mut pipeline = Pipeline::new(placed(cam), PipelineConfig::default());
+        let r = run(&mut pipeline, &cam, &[cube(BOX)]);
+        assert_pose_is(&r[0], 1e-4, 1e-3);
+        // The result keeps the keypoints as the network saw them (distorted pixels).
+        let first = cam.project(&pose().transform(&card().objects[0].keypoints()[0]));
+        assert_eq!(r[0].keypoints[0].0, first.unwrap());
+    }
+
+    /// A detector reading only `d_repr[2]` and `u[0]` (unit scale, zero mean):
+    /// p = σ(−4 + 0.1·d_repr[2] + 10·u[0]).
+    fn hand_detector() -> DetectorFile {
+        let n = crate::features::feature_count(K);
+        let mut weights = vec![0.0; n];
+        weights[(K * K - K) + 2] = 0.1;
+        weights[(K * K - K) + K] = 10.0;
+        DetectorFile {
+            object: "cube".into(),
+            detectors: vec![Detector {
+                object: "cube".into(),
+                tau_deg: 5.0,
+                feature_names: crate::features::feature_names(K),
+                mean: vec![0.0; n],
+                scale: vec![1.0; n],
+                weights,
+                bias: -4.0,
+                threshold: 0.4,
+                c: 1.0,
+                trained_on: TrainingInfo {
+                    dataset: "by hand".into(),
+                    split: "none".into(),
+                    samples: 0,
+                    failures: 0,
+                },
+            }],
+        }
+    }
+
+    #[test]
+    fn an_outlier_is_left_out_and_scored_as_computed_by_hand() {
+        let cam = camera();
+        let mut net = placed(cam);
+        // Keypoint 2 is 50 px off: RANSAC leaves it out, the pose stays exact, and
+        // d_repr[2] = t_z · 50 px = 0.6 m · 50 px = 30 px·m; u[0] = 1 − 0.9 = 0.1.
+        net.offsets_px = vec![(2, [30.0, 40.0])];
+        let mut pipeline = Pipeline::new(net, PipelineConfig::default());
+        pipeline.insert_detectors(hand_detector());
+        let r = &run(&mut pipeline, &cam, &[cube(BOX)])[0];
+        assert_eq!(r.status, Status::Ok);
+        assert_eq!(r.inliers, vec![0, 1, 3, 4, 5, 6, 7]);
+        assert_pose_is(r, 1e-6, 1e-6);
+        // z = −4 + 0.1·30 + 10·0.1 = 0.
+        let p = r.p_fail.unwrap();
+        assert!((p - 0.5).abs() < 1e-9, "p = {p}");
+        assert_eq!((r.threshold, r.failed), (Some(0.4), Some(true)));
+
+        // A robot's own threshold for the object replaces t*.
+        let config = PipelineConfig {
+            thresholds: HashMap::from([("cube".to_string(), 0.6)]),
+            ..Default::default()
+        };
+        let mut net = placed(cam);
+        net.offsets_px = vec![(2, [30.0, 40.0])];
+        let mut pipeline = Pipeline::new(net, config);
+        pipeline.insert_detectors(hand_detector());
+        let r = &run(&mut pipeline, &cam, &[cube(BOX)])[0];
+        assert_eq!((r.threshold, r.failed), (Some(0.6), Some(false)));
+    }
+
+    #[test]
+    fn every_detection_gets_one_result_in_input_order() {
+        let cam = camera();
+        let mut pipeline = Pipeline::new(placed(cam), PipelineConfig::default());
+        let dets = [
+            Detection2D {
+                class_id: "sphere".into(),
+                bbox_px: BOX,
+            },
+            cube([100.0, 100.0, f64::NAN, 50.0]),
+            cube([2000.0, 100.0, 50.0, 50.0]),
+            cube(BOX),
+        ];
+        let r = run(&mut pipeline, &cam, &dets);
+        assert_eq!(
+            r.iter().map(|r| r.detection).collect::<Vec<_>>(),
+            [0, 1, 2, 3]
+        );
+        assert_eq!(r[0].status, Status::UnknownObject);
+        assert_eq!(r[0].obj_id, None);
+        assert!(matches!(
+            r[1].status,
+            Status::BadBox(CropError::EmptyBox { .. })
+        ));
+        assert!(matches!(
+            r[2].status,
+            Status::BadBox(CropError::OffImage { .. })
+        ));
+        assert_eq!(r[1].obj_id, Some(1));
+        assert_eq!(r[3].status, Status::NoDetector);
+        assert_pose_is(&r[3], 1e-6, 1e-6);
+    }
+
+    #[test]
+    fn too_few_confident_keypoints_are_not_posed() {
+        let cam = camera();
+        let mut net = placed(cam);
+        // Three above the default 0.3, one exactly at it (not above), four below.
+        net.confidences = vec![0.9, 0.8, 0.31, 0.3, 0.2, 0.1, 0.0, 0.29];
+        let mut pipeline = Pipeline::new(net, PipelineConfig::default());
+        let r = &run(&mut pipeline, &cam, &[cube(BOX)])[0];
+        assert_eq!(r.status, Status::TooFewKeypoints);
+        assert_eq!(r.keypoints_used, 3);
+        assert!(r.pose.is_none());
+        assert_eq!(r.keypoints.len(), K);
+    }
+
+    #[test]
+    fn collapsed_keypoints_fail_pnp_with_its_typed_error() {
+        let cam = camera();
+        let mut net = placed(cam);
+        // Every keypoint moved onto the first one's pixel.
+        let at = |i: usize| {
+            let x = card().objects[0].keypoints()[i];
+            cam.project(&pose().transform(&x)).unwrap()
+        };
+        let first = at(0);
+        net.offsets_px = (1..K)
+            .map(|i| {
+                let d = first - at(i);
+                (i, [d.x, d.y])
+            })
+            .collect();
+        let mut pipeline = Pipeline::new(net, PipelineConfig::default());
+        let r = &run(&mut pipeline, &cam, &[cube(BOX)])[0];
+        let Status::PnpFailed(e) = &r.status else {
+            panic!("expected pnp_failed, got {:?}", r.status);
+        };
+        assert_eq!(r.status.reason(), Some(e.to_string()));
+        assert!(r.pose.is_none());
+    }
+
+    #[test]
+    fn statuses_keep_their_wire_names_and_texts() {
+        let s = Status::bad_input(InputReason::NoCameraInfo, "no camera info near this stamp");
+        assert_eq!(s.name(), "bad_input");
+        assert_eq!(s.input_reason(), Some(InputReason::NoCameraInfo));
+        assert_eq!(
+            s.reason().as_deref(),
+            Some("no_camera_info: no camera info near this stamp")
+        );
+        assert_eq!(
+            s.to_string(),
+            "bad_input: no_camera_info: no camera info near this stamp"
+        );
+        let dropped = Status::bad_input(
+            InputReason::Dropped(DropReason::QueueFull),
+            "no image matched these detections",
+        );
+        assert_eq!(
+            dropped.reason().as_deref(),
+            Some("queue_full: no image matched these detections")
+        );
+        let pnp = Status::PnpFailed(PnpError::Degenerate {
+            reason: "collinear points",
+        });
+        assert_eq!(
+            pnp.reason().as_deref(),
+            Some("degenerate configuration: collinear points")
+        );
+        let full = Status::FeatureFailed(FeatureFailure::FullFeatures(
+            FeatureError::NonPositiveDepth { t_z_mm: -1.0 },
+        ));
+        assert_eq!(
+            full.reason().as_deref(),
+            Some("full features: pose depth t_z = -1 mm is not positive")
+        );
+        assert_eq!(Status::TooFewKeypoints.reason(), None);
+        assert_eq!(Status::Ok.to_string(), "ok");
+    }
+
+    #[test]
+    fn full_needs_a_model_with_masks() {
+        let net = placed(camera());
+        assert!(!net.has_masks());
+        let mut net = net;
+        let err = net
+            .predict_with_masks(
+                &RgbView {
+                    width: 1,
+                    height: 1,
+                    stride: 3,
+                    data: &[0, 0, 0],
+                },
+                &[],
+            )
+            .unwrap_err();
+        assert!(matches!(err, NetworkError::NoMaskOutput { .. }));
     }
 }

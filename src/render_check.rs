@@ -12,9 +12,7 @@ use std::time::Instant;
 use crate::camera::Intrinsics;
 use crate::features::RenderCheck;
 use crate::geometry::Pose;
-use crate::keypoints::{
-    CropRequest, CropWindow, KeypointNetwork, ModelCard, NetworkError, RgbView,
-};
+use crate::keypoints::{CropRequest, CropWindow, KeypointModel, ModelCard, NetworkError, RgbView};
 use crate::mask::{consistency, LabelImage, Mask, MaskConsistency, MaskSource, COVERAGE_DELTA_PX};
 use crate::mesh::Mesh;
 use crate::render::{Instance, Light, MeshHandle, RenderError, Renderer, View};
@@ -131,7 +129,7 @@ impl RenderChecker {
     /// [`RenderCheckError`] when the object has no mesh, or rendering or the network fails.
     pub fn check(
         &mut self,
-        network: &mut KeypointNetwork,
+        network: &mut dyn KeypointModel,
         input: &CheckInput<'_>,
     ) -> Result<(RenderCheck, CheckTimings), RenderCheckError> {
         let mesh = *self

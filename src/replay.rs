@@ -334,7 +334,7 @@ fn forward(ev: InputEvent, st: &mut ReaderState, tx: &SyncSender<Work>) -> bool 
     match FrameWork::from_event(ev) {
         Ok(work) => tx.send(Work::Frame(work)).is_ok(),
         Err(reason) => {
-            bump(&mut st.dropped_images, reason);
+            bump(&mut st.dropped_images, reason.name());
             true
         }
     }

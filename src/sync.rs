@@ -38,9 +38,31 @@ pub enum SyncEvent<I, C, D> {
         stamp_ns: u64,
         /// The detections, when it was a detection array that was dropped.
         detections: Option<D>,
-        /// `no_image`, `no_detections` or `queue_full`.
-        reason: &'static str,
+        /// Why it was dropped.
+        reason: DropReason,
     },
+}
+
+/// Why the matcher dropped an input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum DropReason {
+    /// Detections that no image matched within the slop.
+    NoImage,
+    /// An image that no detections matched within the slop.
+    NoDetections,
+    /// The oldest pending input, pushed out by a full queue.
+    QueueFull,
+}
+
+impl DropReason {
+    /// The reason's name in counters and records (`no_image`, `no_detections`, `queue_full`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DropReason::NoImage => "no_image",
+            DropReason::NoDetections => "no_detections",
+            DropReason::QueueFull => "queue_full",
+        }
+    }
 }
 
 /// Matcher settings.
@@ -95,7 +117,7 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
                 self.out.push(SyncEvent::Dropped {
                     stamp_ns: s,
                     detections: None,
-                    reason: "queue_full",
+                    reason: DropReason::QueueFull,
                 });
             }
         }
@@ -119,7 +141,7 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
                 self.out.push(SyncEvent::Dropped {
                     stamp_ns: s,
                     detections: Some(d),
-                    reason: "queue_full",
+                    reason: DropReason::QueueFull,
                 });
             }
         }
@@ -136,14 +158,14 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
             out.push(SyncEvent::Dropped {
                 stamp_ns: s,
                 detections: None,
-                reason: "no_detections",
+                reason: DropReason::NoDetections,
             });
         }
         for (s, d) in self.detections.drain(..) {
             out.push(SyncEvent::Dropped {
                 stamp_ns: s,
                 detections: Some(d),
-                reason: "no_image",
+                reason: DropReason::NoImage,
             });
         }
         out
@@ -200,14 +222,14 @@ impl<I, C: Clone, D> FrameSync<I, C, D> {
                 self.out.push(SyncEvent::Dropped {
                     stamp_ns: si,
                     detections: None,
-                    reason: "no_detections",
+                    reason: DropReason::NoDetections,
                 });
             } else {
                 let (_, d) = self.detections.pop_front().expect("front exists");
                 self.out.push(SyncEvent::Dropped {
                     stamp_ns: sd,
                     detections: Some(d),
-                    reason: "no_image",
+                    reason: DropReason::NoImage,
                 });
             }
         }
@@ -363,7 +385,7 @@ mod tests {
             vec![Ev::Dropped {
                 stamp_ns: 100,
                 detections: None,
-                reason: "no_detections"
+                reason: DropReason::NoDetections
             }]
         );
         let ev = s.push_image(300, "i300");
@@ -372,7 +394,7 @@ mod tests {
             vec![Ev::Dropped {
                 stamp_ns: 200,
                 detections: Some("d200"),
-                reason: "no_image"
+                reason: DropReason::NoImage
             }]
         );
         // The info 300 ns earlier is within the age limit: used at once, no waiting.
@@ -433,7 +455,7 @@ mod tests {
             vec![Ev::Dropped {
                 stamp_ns: 1000,
                 detections: Some("d"),
-                reason: "queue_full"
+                reason: DropReason::QueueFull
             }]
         );
     }

@@ -7,7 +7,9 @@ mod common;
 
 use std::path::PathBuf;
 
-use metapose::keypoints::{CropRequest, CropWindow, KeypointNetwork, NetworkError, RgbView};
+use metapose::keypoints::{
+    CropRequest, CropWindow, KeypointModel, KeypointNetwork, NetworkError, RgbView,
+};
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
 

@@ -10,7 +10,7 @@ mod common;
 
 use metapose::camera::Intrinsics;
 use metapose::geometry::{axis_angle, Pose};
-use metapose::keypoints::{CropRequest, KeypointNetwork, RgbView};
+use metapose::keypoints::{CropRequest, KeypointModel, KeypointNetwork, RgbView};
 use metapose::mesh::Mesh;
 use metapose::render::{Instance, Light, Renderer, View};
 use metapose::render_check::{CheckInput, Observed, RenderChecker};

@@ -14,7 +14,7 @@ use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras}
 use metapose::eval::records::Record;
 use metapose::eval::report::ProtocolSettings;
 use metapose::eval::runtime::runtime_table;
-use metapose::keypoints::KeypointNetwork;
+use metapose::keypoints::{KeypointModel, KeypointNetwork};
 use metapose::pipeline::{Pipeline, PipelineConfig, PnpWeights};
 use metapose::pnp::PnpParams;
 use metapose::render_check::RenderChecker;

@@ -9,7 +9,7 @@ use metapose::eval::dataset::Symmetries;
 use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
 use metapose::eval::report::ProtocolSettings;
 use metapose::eval::runtime::runtime_table;
-use metapose::keypoints::KeypointNetwork;
+use metapose::keypoints::{KeypointModel, KeypointNetwork};
 use metapose::pipeline::{Pipeline, PipelineConfig};
 use metapose::process_stats::{cpu_seconds, peak_rss_mb};
 use metapose::render_check::RenderChecker;

@@ -182,13 +182,7 @@ pub fn record_for(
         ),
         None => (None, None, None),
     };
-    let reason = match &r.status {
-        Status::BadBox(s)
-        | Status::PnpFailed(s)
-        | Status::FeatureFailed(s)
-        | Status::BadInput(s) => Some(s.clone()),
-        _ => None,
-    };
+    let reason = r.status.reason();
     Record {
         scene_id: at.scene_id,
         im_id: at.im_id,

@@ -5,11 +5,13 @@
 pub mod card;
 pub mod crop;
 pub mod decode;
+pub mod model;
 #[cfg(feature = "onnx")]
 pub mod network;
 
 pub use card::{CardError, CardObject, ModelCard, ModelExtent};
 pub use crop::{CropError, CropWindow, RgbView};
 pub use decode::{decode_channel, Peak};
+pub use model::{CropRequest, KeypointModel, KeypointPrediction, NetworkError};
 #[cfg(feature = "onnx")]
-pub use network::{CropRequest, KeypointNetwork, KeypointPrediction, NetworkError};
+pub use network::KeypointNetwork;

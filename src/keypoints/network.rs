@@ -5,63 +5,13 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use nalgebra::Point2;
 use ort::session::{HasSelectedOutputs, OutputSelector, RunOptions, Session};
 use ort::value::TensorRef;
 
-use super::card::{CardError, MaskOutputSpec, ModelCard};
-use super::crop::{resample_normalised, CropError, CropWindow, RgbView};
+use super::card::{MaskOutputSpec, ModelCard};
+use super::crop::{resample_normalised, CropWindow, RgbView};
 use super::decode::decode_channel;
-
-/// Why the network could not be loaded or run.
-#[derive(Debug, thiserror::Error)]
-pub enum NetworkError {
-    /// The model card is unusable.
-    #[error(transparent)]
-    Card(#[from] CardError),
-    /// The onnxruntime shared library could not be found or loaded.
-    #[error("cannot load onnxruntime from {path}: {message}. Install it with `launch-free-scripts/setup.sh` (pip package onnxruntime into .venv) or point ORT_DYLIB_PATH at libonnxruntime.so")]
-    Runtime {
-        /// Library path tried.
-        path: String,
-        /// The loader's message.
-        message: String,
-    },
-    /// The model file is missing.
-    #[error("model {path} does not exist")]
-    MissingModel {
-        /// The model path.
-        path: String,
-    },
-    /// onnxruntime rejected the model or a run.
-    #[error("onnxruntime: {0}")]
-    Ort(String),
-    /// The model's inputs or outputs do not match the card.
-    #[error("model {path} does not match its card: {message}")]
-    Mismatch {
-        /// The model path.
-        path: String,
-        /// What differs.
-        message: String,
-    },
-    /// The object is not one the network knows.
-    #[error("object {object:?} is not in the model card (known: {known})")]
-    UnknownObject {
-        /// The requested name or id.
-        object: String,
-        /// The card's object names.
-        known: String,
-    },
-    /// A crop could not be taken.
-    #[error(transparent)]
-    Crop(#[from] CropError),
-    /// Masks were asked of a model without a mask output.
-    #[error("model {model} has no mask output (train one with train/train_mask.py and export it with train/export_mask.py)")]
-    NoMaskOutput {
-        /// The model file.
-        model: String,
-    },
-}
+use super::model::{CropRequest, KeypointModel, KeypointPrediction, NetworkError};
 
 impl<T> From<ort::Error<T>> for NetworkError {
     fn from(e: ort::Error<T>) -> Self {
@@ -108,30 +58,6 @@ fn environment() -> Result<&'static ort::environment::Environment, NetworkError>
             path: path.clone(),
             message: message.clone(),
         })
-}
-
-/// One crop to run: the card object (index into [`ModelCard::objects`]) and the box
-/// `[x, y, w, h]` in image px.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CropRequest {
-    /// Index of the object in the card.
-    pub object: usize,
-    /// Detection box `[x, y, w, h]`, image px (OpenCV convention).
-    pub bbox_px: [f64; 4],
-}
-
-/// The network's answer for one crop: every keypoint of the object, in card order.
-#[derive(Debug, Clone, PartialEq)]
-pub struct KeypointPrediction {
-    /// The crop window used, image px.
-    pub window: CropWindow,
-    /// Keypoints, image px (OpenCV convention).
-    pub keypoints_px: Vec<Point2<f64>>,
-    /// Confidences s = heatmap peak values.
-    pub confidences: Vec<f64>,
-    /// The object's visible-mask probabilities on the heatmap grid (M×M, row-major, cell
-    /// geometry as the heatmaps'), from [`KeypointNetwork::predict_with_masks`] only.
-    pub mask: Option<Vec<f32>>,
 }
 
 /// The loaded keypoint network.
@@ -316,43 +242,6 @@ impl KeypointNetwork {
         })
     }
 
-    /// True when the model has a visible-mask output ([`KeypointNetwork::predict_with_masks`]).
-    pub fn has_masks(&self) -> bool {
-        self.masks.is_some()
-    }
-
-    /// Time the mask head took in the last [`KeypointNetwork::predict_with_masks`] (all crops of
-    /// the batch), µs; included in that call's time, so that callers can book it apart.
-    pub fn last_mask_head_us(&self) -> f64 {
-        self.last_mask_head_us
-    }
-
-    /// The model card.
-    pub fn card(&self) -> &ModelCard {
-        &self.card
-    }
-
-    /// Index of an object in the card by name or BOP id.
-    ///
-    /// # Errors
-    /// [`NetworkError::UnknownObject`].
-    pub fn object_index(&self, name_or_id: &str) -> Result<usize, NetworkError> {
-        self.card
-            .objects
-            .iter()
-            .position(|o| o.name == name_or_id || o.id.to_string() == name_or_id)
-            .ok_or_else(|| NetworkError::UnknownObject {
-                object: name_or_id.to_string(),
-                known: self
-                    .card
-                    .objects
-                    .iter()
-                    .map(|o| o.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            })
-    }
-
     /// Runs the network on a prepared input batch (N×3×H×W, normalised) and returns the
     /// heatmaps (N×C×M×M, row-major).
     ///
@@ -369,39 +258,6 @@ impl KeypointNetwork {
             |h, _| h.to_vec(),
         )
         .map(|(h, _)| h)
-    }
-
-    /// Predicts the keypoints of every requested crop of one image in one batched run.
-    ///
-    /// # Errors
-    /// [`NetworkError::Crop`] for a box without area or off the image (no crop of the batch is
-    /// run then: check boxes first with [`CropWindow::from_box`] to skip single ones), or
-    /// [`NetworkError::Ort`].
-    pub fn predict(
-        &mut self,
-        image: &RgbView<'_>,
-        requests: &[CropRequest],
-    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
-        self.predict_impl(image, requests, false)
-    }
-
-    /// As [`KeypointNetwork::predict`], with each crop's visible-mask probabilities
-    /// ([`KeypointPrediction::mask`]).
-    ///
-    /// # Errors
-    /// As [`KeypointNetwork::predict`], and [`NetworkError::NoMaskOutput`] when the model has
-    /// no mask output.
-    pub fn predict_with_masks(
-        &mut self,
-        image: &RgbView<'_>,
-        requests: &[CropRequest],
-    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
-        if !self.has_masks() {
-            return Err(NetworkError::NoMaskOutput {
-                model: self.card.model.clone(),
-            });
-        }
-        self.predict_impl(image, requests, true)
     }
 
     fn predict_impl(
@@ -483,6 +339,41 @@ impl KeypointNetwork {
         let (_, head_us) = result?;
         self.last_mask_head_us = head_us;
         Ok(preds)
+    }
+}
+
+impl KeypointModel for KeypointNetwork {
+    fn card(&self) -> &ModelCard {
+        &self.card
+    }
+
+    fn predict(
+        &mut self,
+        image: &RgbView<'_>,
+        requests: &[CropRequest],
+    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
+        self.predict_impl(image, requests, false)
+    }
+
+    fn has_masks(&self) -> bool {
+        self.masks.is_some()
+    }
+
+    fn predict_with_masks(
+        &mut self,
+        image: &RgbView<'_>,
+        requests: &[CropRequest],
+    ) -> Result<Vec<KeypointPrediction>, NetworkError> {
+        if !self.has_masks() {
+            return Err(NetworkError::NoMaskOutput {
+                model: self.card.model.clone(),
+            });
+        }
+        self.predict_impl(image, requests, true)
+    }
+
+    fn last_mask_head_us(&self) -> f64 {
+        self.last_mask_head_us
     }
 }
 

@@ -14,6 +14,7 @@ use super::stats::Stats;
 use image::RgbImage;
 
 use crate::mask::LabelImage;
+use crate::pipeline::{InputReason, Status};
 use crate::ros::convert::{
     camera_from_info, compressed_to_rgb, image_to_rgb, labels_from_image, InputError,
 };
@@ -58,8 +59,10 @@ impl Intake {
             let work = match FrameWork::from_event(ev) {
                 Ok(w) => w,
                 Err(reason) => {
-                    self.stats
-                        .problem(reason, "an image found no detections within the slop");
+                    self.stats.problem(
+                        reason.name(),
+                        "an image found no detections within the slop",
+                    );
                     continue;
                 }
             };
@@ -76,19 +79,24 @@ impl Intake {
                             "a newer frame arrived before the network was free; the older one is reported unscored",
                         );
                         self.unscorable(Job {
-                            work: stale.work.into_unscorable(
-                                "stale_frame: dropped for a newer frame while the network was busy",
-                            ),
+                            work: stale.work.into_unscorable(Status::bad_input(
+                                InputReason::StaleFrame,
+                                "dropped for a newer frame while the network was busy",
+                            )),
                             received: stale.received,
                         });
                     }
                 }
                 FrameWork::Unscorable { ref status, .. } => {
-                    let reason = status.input_reason().unwrap_or(status.name());
                     // Bad images and camera infos were counted when they arrived.
-                    if reason != "bad_image" && reason != "bad_camera_info" {
-                        let detail = format!("detections not scored: {status:?}");
-                        self.stats.problem(reason, &detail);
+                    let reason = status.input_reason();
+                    if !matches!(
+                        reason,
+                        Some(InputReason::BadImage | InputReason::BadCameraInfo)
+                    ) {
+                        let name = reason.map_or(status.name(), InputReason::name);
+                        let detail = format!("detections not scored: {status}");
+                        self.stats.problem(name, &detail);
                     }
                     self.unscorable(job);
                 }

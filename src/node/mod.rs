@@ -22,14 +22,14 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
-use anyhow::Context as _;
 use futures::stream::{select_all, StreamExt};
 
-use crate::keypoints::KeypointNetwork;
+use crate::detector::DetectorError;
+use crate::keypoints::{KeypointNetwork, NetworkError};
 use crate::pipeline::{Pipeline, PipelineConfig};
 use crate::ros::convert::OutputSettings;
 use crate::ros::cooldown::Cooldown;
-use crate::ros::dds::{self, resolve_name, DdsOptions};
+use crate::ros::dds::{self, resolve_name, DdsError, DdsOptions};
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::vision_msgs::Detection2DArray;
@@ -141,11 +141,40 @@ fn now_time() -> Time {
     Time::from_nanos(ns)
 }
 
+/// Why the node could not start (bad input while running is never an error).
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// The model or onnxruntime could not be loaded, or the model has no mask head for `full`.
+    #[error(transparent)]
+    Network(#[from] NetworkError),
+    /// A detector file could not be read.
+    #[error(transparent)]
+    Detector(#[from] DetectorError),
+    /// `thresholds.<object>` names an object the model card does not have.
+    #[error("parameter thresholds.{object}: the model card has no such object")]
+    UnknownThresholdObject {
+        /// The object named.
+        object: String,
+    },
+    /// Meta Pose-Full's renderer could not be set up.
+    #[error("parameter full: {0} (a renderer needs a GPU or lavapipe: launch-free-scripts/env-render.sh)")]
+    Renderer(String),
+    /// The async runtime could not be built.
+    #[error("tokio runtime: {0}")]
+    Runtime(#[source] std::io::Error),
+    /// DDS could not be set up (domain id, participant, topics).
+    #[error(transparent)]
+    Dds(#[from] DdsError),
+    /// ros2-client's spinner could not be made.
+    #[error("ros2-client spinner: {0}")]
+    Spinner(String),
+}
+
 /// Loads the pipeline the parameters name.
 ///
 /// # Errors
 /// A missing model or onnxruntime, or a detector file that cannot be read.
-pub fn load_pipeline(p: &NodeParams) -> anyhow::Result<Pipeline> {
+pub fn load_pipeline(p: &NodeParams) -> Result<Pipeline, NodeError> {
     let network = KeypointNetwork::load(&p.model, p.threads)?;
     let mut pipeline = Pipeline::new(
         network,
@@ -163,7 +192,9 @@ pub fn load_pipeline(p: &NodeParams) -> anyhow::Result<Pipeline> {
             .iter()
             .all(|o| &o.name != object)
         {
-            anyhow::bail!("parameter thresholds.{object}: the model card has no such object");
+            return Err(NodeError::UnknownThresholdObject {
+                object: object.clone(),
+            });
         }
     }
     if p.full {
@@ -184,24 +215,21 @@ pub fn load_pipeline(p: &NodeParams) -> anyhow::Result<Pipeline> {
 fn render_checker(
     p: &NodeParams,
     card: &crate::keypoints::ModelCard,
-) -> anyhow::Result<crate::render_check::RenderChecker> {
-    crate::render_check::RenderChecker::new(&p.meshes, card).map_err(|e| {
-        anyhow::anyhow!(
-            "parameter full: {e} (a renderer needs a GPU or lavapipe: launch-free-scripts/env-render.sh)"
-        )
-    })
+) -> Result<crate::render_check::RenderChecker, NodeError> {
+    crate::render_check::RenderChecker::new(&p.meshes, card)
+        .map_err(|e| NodeError::Renderer(e.to_string()))
 }
 
 /// Runs the node until SIGINT or SIGTERM; returns what it did.
 ///
 /// # Errors
 /// The pipeline cannot be loaded or DDS cannot be set up. Bad input is never an error.
-pub fn run(setup: NodeSetup) -> anyhow::Result<NodeSummary> {
+pub fn run(setup: NodeSetup) -> Result<NodeSummary, NodeError> {
     let pipeline = load_pipeline(&setup.params)?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
-        .context("tokio runtime")?;
+        .map_err(NodeError::Runtime)?;
     runtime.block_on(serve(setup, pipeline))
 }
 
@@ -220,7 +248,7 @@ async fn shutdown_signal() {
     let _ = tokio::signal::ctrl_c().await;
 }
 
-async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSummary> {
+async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, NodeError> {
     let p = &setup.params;
     let context = DdsOptions::from_env(p.loopback_only)?.context()?;
     let mut node = dds::new_node(&context, &setup.namespace, &setup.name)?;
@@ -286,7 +314,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> anyhow::Result<NodeSumma
     };
     let spinner = node
         .spinner()
-        .map_err(|e| anyhow::anyhow!("ros2-client spinner: {e:?}"))?;
+        .map_err(|e| NodeError::Spinner(format!("{e:?}")))?;
     tokio::spawn(spinner.spin());
 
     let mut streams: Vec<InputStream<'_>> = vec![

@@ -325,13 +325,7 @@ pub fn frame_outputs(
         let pose = r.pose.as_ref().map(Pose::from_pose_mm).unwrap_or_default();
         let extent = object.and_then(|o| o.extent_mm);
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
-        let reason = match &r.status {
-            Status::BadBox(s)
-            | Status::PnpFailed(s)
-            | Status::FeatureFailed(s)
-            | Status::BadInput(s) => s.clone(),
-            _ => String::new(),
-        };
+        let reason = r.status.reason().unwrap_or_default();
         let p = r.p_fail.unwrap_or(f64::NAN);
         out.failures.objects.push(PoseFailure {
             id: input.id.clone(),

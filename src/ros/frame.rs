@@ -18,8 +18,8 @@ use crate::geometry::Pose;
 use crate::keypoints::{ModelCard, NetworkError, RgbView};
 use crate::mask::LabelImage;
 use crate::overlay::{self, OverlayObject};
-use crate::pipeline::{Frame, ObjectResult, Pipeline, Status};
-use crate::sync::{FrameSync, SyncEvent};
+use crate::pipeline::{Frame, InputReason, ObjectResult, Pipeline, Status};
+use crate::sync::{DropReason, FrameSync, SyncEvent};
 
 /// A decoded image (or why it could not be decoded) with its header.
 pub type ImageIn = (Header, Result<RgbImage, String>);
@@ -71,7 +71,7 @@ pub enum FrameWork {
         header: Header,
         /// The detections, input order.
         detections: Vec<InputDetection>,
-        /// Why (a [`Status::BadInput`] whose text starts with the reason's name).
+        /// Why (a [`Status::BadInput`]).
         status: Status,
     },
 }
@@ -79,7 +79,7 @@ pub enum FrameWork {
 impl FrameWork {
     /// The work a matcher event asks for; `Err(reason)` for an image that found no detections
     /// (nothing to report, only to count).
-    pub fn from_event(ev: InputEvent) -> Result<Self, &'static str> {
+    pub fn from_event(ev: InputEvent) -> Result<Self, DropReason> {
         match ev {
             SyncEvent::Frame {
                 image: (header, rgb),
@@ -101,7 +101,7 @@ impl FrameWork {
                         FrameWork::Unscorable {
                             header,
                             detections,
-                            status: Status::BadInput(format!("bad_image: {why}")),
+                            status: Status::bad_input(InputReason::BadImage, why.to_string()),
                         }
                     }
                     (_, Err(e)) => {
@@ -109,7 +109,7 @@ impl FrameWork {
                         FrameWork::Unscorable {
                             header,
                             detections,
-                            status: Status::BadInput(format!("bad_camera_info: {e}")),
+                            status: Status::bad_input(InputReason::BadCameraInfo, e.to_string()),
                         }
                     }
                 })
@@ -120,7 +120,10 @@ impl FrameWork {
             } => Ok(FrameWork::Unscorable {
                 header,
                 detections: detections_from_msg(&dets),
-                status: Status::BadInput("no_camera_info: no camera info near this stamp".into()),
+                status: Status::bad_input(
+                    InputReason::NoCameraInfo,
+                    "no camera info near this stamp",
+                ),
             }),
             SyncEvent::Dropped {
                 detections: Some((header, dets, _)),
@@ -129,7 +132,10 @@ impl FrameWork {
             } => Ok(FrameWork::unscorable(
                 header,
                 &dets,
-                &format!("{reason}: no image matched these detections"),
+                Status::bad_input(
+                    InputReason::Dropped(reason),
+                    "no image matched these detections",
+                ),
             )),
             SyncEvent::Dropped {
                 detections: None,
@@ -139,12 +145,12 @@ impl FrameWork {
         }
     }
 
-    /// Detections reported unscored with `reason` (`"<name>: <detail>"`).
-    pub fn unscorable(header: Header, dets: &Detection2DArray, reason: &str) -> Self {
+    /// Detections reported unscored with `status` (a [`Status::BadInput`]).
+    pub fn unscorable(header: Header, dets: &Detection2DArray, status: Status) -> Self {
         FrameWork::Unscorable {
             header,
             detections: detections_from_msg(dets),
-            status: Status::BadInput(reason.to_string()),
+            status,
         }
     }
 
@@ -155,16 +161,16 @@ impl FrameWork {
         }
     }
 
-    /// The same detections, unscored with `reason` (`"<name>: <detail>"`): a frame dropped or
-    /// failed after matching. Work already unscorable keeps its own reason.
-    pub fn into_unscorable(self, reason: &str) -> Self {
+    /// The same detections, unscored with `status` (a [`Status::BadInput`]): a frame dropped
+    /// or failed after matching. Work already unscorable keeps its own status.
+    pub fn into_unscorable(self, status: Status) -> Self {
         match self {
             FrameWork::Scorable {
                 header, detections, ..
             } => FrameWork::Unscorable {
                 header,
                 detections,
-                status: Status::BadInput(reason.to_string()),
+                status,
             },
             unscorable => unscorable,
         }
@@ -254,7 +260,7 @@ impl FrameFailure {
         FrameWork::Unscorable {
             header: self.header,
             detections: self.detections,
-            status: Status::BadInput(format!("network_failed: {}", self.source)),
+            status: Status::bad_input(InputReason::NetworkFailed, self.source.to_string()),
         }
     }
 }
