@@ -20,8 +20,8 @@ use std::time::{Duration, Instant};
 
 use futures::StreamExt;
 use metapose::bag::BagReader;
+use metapose::live::dds::{self, DdsOptions};
 use metapose::node::stats::percentiles;
-use metapose::ros::dds::{self, DdsOptions};
 use metapose::ros::msgs::builtin_interfaces::Time;
 use metapose::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};

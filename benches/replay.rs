@@ -18,9 +18,9 @@ use std::process::Command;
 use std::time::Instant;
 
 use metapose::bag::{BagOptions, BagReader, BagWriter};
+use metapose::frontend::convert::{compressed_to_rgb, detections_from_msg, image_to_rgb};
 use metapose::keypoints::{CropRequest, KeypointModel, KeypointNetwork, RgbView};
 use metapose::process_stats::cpu_seconds;
-use metapose::ros::convert::{compressed_to_rgb, detections_from_msg, image_to_rgb};
 use metapose::ros::msgs::metapose_msgs::GroundTruthArray;
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use metapose::ros::msgs::std_msgs::Header;

@@ -13,12 +13,18 @@
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
-/// A rigid transform from the model frame to the camera frame, translation in mm.
+/// A rigid transform `x_target = R · x_source + t`, translation in mm.
+///
+/// An object's pose maps the model frame to the camera frame (source = model, target =
+/// camera), and that is what every `Pose` outside the testbed generator is. The generator
+/// also places models and cameras in its world; it names those transforms
+/// `<target>_from_<source>` (`world_from_model`, `cam_from_world`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
-    /// Rotation model → camera (orthonormal, det +1).
+    /// Rotation source → target (orthonormal, det +1); for an object's pose model → camera.
     pub rotation: Matrix3<f64>,
-    /// Translation of the model origin in the camera frame, mm.
+    /// The source origin in the target frame, mm; for an object's pose the model origin in
+    /// the camera frame.
     pub translation_mm: Vector3<f64>,
 }
 

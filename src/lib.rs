@@ -20,9 +20,12 @@ pub mod detector;
 pub mod digest;
 pub mod eval;
 pub mod features;
+pub mod frontend;
 pub mod fuzzing;
 pub mod geometry;
 pub mod keypoints;
+#[cfg(feature = "ros2")]
+pub mod live;
 pub mod mask;
 pub mod mesh;
 pub mod metrics;

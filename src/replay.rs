@@ -1,5 +1,5 @@
 //! Replays a ROS 2 bag through the pipeline, as the live node would have run it: inputs matched
-//! by stamp ([`crate::sync`]), converted by [`crate::ros::convert`], the node's output topics
+//! by stamp ([`crate::sync`]), converted by [`crate::frontend::convert`], the node's output topics
 //! written to a results bag with overlay images, and, when the bag carries ground truth, one
 //! evaluation record per detection.
 //!
@@ -15,18 +15,18 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::time::Instant;
 
 use crate::bag::{BagError, BagOptions, BagReader, BagWriter, Topics};
-use crate::eval::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
 use crate::eval::records::Record;
-use crate::mask::LabelImage;
-use crate::pipeline::{ObjectResult, Pipeline};
-use crate::ros::convert::{
+use crate::frontend::convert::{
     compressed_to_rgb, frame_outputs, image_to_rgb, labels_from_image, FrameOutputs, GatePolicy,
     InputDetection, OutputSettings,
 };
-use crate::ros::cooldown::Cooldown;
-use crate::ros::frame::{
+use crate::frontend::cooldown::Cooldown;
+use crate::frontend::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
+use crate::frontend::frame::{
     axis_lengths_mm, push_paired, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame,
 };
+use crate::mask::LabelImage;
+use crate::pipeline::{ObjectResult, Pipeline};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};

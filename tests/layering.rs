@@ -58,7 +58,7 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
-/// The module path of a file under src/ (`src/ros/dds.rs` → `ros::dds`, `src/bag/mod.rs` → `bag`).
+/// The module path of a file under src/ (`src/live/dds.rs` → `live::dds`, `src/bag/mod.rs` → `bag`).
 fn module_of(src: &Path, file: &Path) -> String {
     let rel = file.strip_prefix(src).unwrap().with_extension("");
     let mut parts: Vec<String> = rel
@@ -187,13 +187,19 @@ fn the_checker_sees_paths_and_skips_comments_and_tests() {
                 /// [`crate::render`] renders it.\n\
                 fn f() { let _ = crate::geometry::axis_angle; }\n\
                 #[cfg(test)]\nmod tests {\n    use crate::pipeline::Pipeline;\n}\n\
-                fn g() { crate::ros::dds::x(); }\n";
+                fn g() { crate::live::dds::x(); }\n";
     assert_eq!(
         crate_paths(&code(text)),
-        vec!["pnp", "geometry::axis_angle", "ros::dds::x"]
+        vec!["pnp", "geometry::axis_angle", "live::dds::x"]
     );
     let t = table();
-    assert_eq!(place(&t, "ros::dds::x").map(|p| p.0), Some("ros::dds"));
+    assert_eq!(place(&t, "live::dds::x").map(|p| p.0), Some("live"));
+    // The longest prefix places a module: `keypoints::network` is inference, not data.
+    assert_eq!(
+        place(&t, "keypoints::network::x").map(|p| p.0),
+        Some("keypoints::network")
+    );
+    assert!(place(&t, "keypoints::card").unwrap().1 < place(&t, "keypoints::network").unwrap().1);
     assert_eq!(
         place(&t, "ros::msgs::sensor_msgs").map(|p| p.0),
         Some("ros")

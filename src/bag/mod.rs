@@ -8,10 +8,6 @@
 
 pub mod from_bop;
 mod layout;
-#[cfg(feature = "ros2")]
-pub mod play;
-#[cfg(feature = "ros2")]
-pub mod record;
 
 pub use from_bop::Topics;
 

@@ -5,11 +5,11 @@
 use std::path::PathBuf;
 
 use metapose::bag::from_bop::{write_bag, FromBopOptions};
-use metapose::bag::play::PlayOptions;
-use metapose::bag::record::{node_output_topics, RecordOptions};
 use metapose::bop::boxes::BoxNoise;
 use metapose::bop::BopDataset;
-use metapose::ros::dds::DdsOptions;
+use metapose::live::dds::DdsOptions;
+use metapose::live::play::PlayOptions;
+use metapose::live::record::{node_output_topics, RecordOptions};
 
 /// Arguments of `metapose bag`.
 #[derive(clap::Args, Debug)]
@@ -119,7 +119,7 @@ fn play(a: PlayArgs) -> anyhow::Result<()> {
         wait_for_subscribers_s: a.wait_for_subscribers,
         dds: DdsOptions::from_env(a.loopback_only)?,
     };
-    let summary = metapose::bag::play::play(&a.bag, &options)?;
+    let summary = metapose::live::play::play(&a.bag, &options)?;
     println!("{}", serde_json::to_string(&summary)?);
     if let Some(damage) = &summary.damage {
         anyhow::bail!("bag damaged: {damage}; played what came before it");
@@ -148,7 +148,7 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
         idle_exit_s: a.idle_exit,
         dds: DdsOptions::from_env(a.loopback_only)?,
     };
-    let summary = metapose::bag::record::record(&a.out, &options)?;
+    let summary = metapose::live::record::record(&a.out, &options)?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }

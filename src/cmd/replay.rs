@@ -5,16 +5,16 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::bop::read_models_info;
-use metapose::eval::dataset::Symmetries;
 use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
 use metapose::eval::report::ProtocolSettings;
 use metapose::eval::runtime::runtime_table;
+use metapose::frontend::convert::GatePolicy;
+use metapose::frontend::dataset::Symmetries;
 use metapose::keypoints::{KeypointModel, KeypointNetwork};
 use metapose::pipeline::{Pipeline, PipelineConfig};
 use metapose::process_stats::{cpu_seconds, peak_rss_mb};
 use metapose::render_check::RenderChecker;
 use metapose::replay::{replay, ReplayOptions};
-use metapose::ros::convert::GatePolicy;
 
 /// Arguments of `metapose replay`.
 #[derive(clap::Args, Debug)]

@@ -5,8 +5,6 @@ pub mod accuracy;
 pub mod analysis;
 pub mod cache;
 pub mod conformal;
-#[cfg(feature = "onnx")]
-pub mod dataset;
 pub mod folder;
 pub mod plots;
 pub mod protocol;

@@ -13,12 +13,12 @@ use super::mailbox::Mailbox;
 use super::stats::Stats;
 use image::RgbImage;
 
-use crate::mask::LabelImage;
-use crate::pipeline::{InputReason, Status};
-use crate::ros::convert::{
+use crate::frontend::convert::{
     camera_from_info, compressed_to_rgb, image_to_rgb, labels_from_image, InputError,
 };
-use crate::ros::frame::{push_paired, FrameWork, InputEvent, InputSync};
+use crate::frontend::frame::{push_paired, FrameWork, InputEvent, InputSync};
+use crate::mask::LabelImage;
+use crate::pipeline::{InputReason, Status};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::std_msgs::Header;
 use crate::ros::msgs::vision_msgs::Detection2DArray;

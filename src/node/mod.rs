@@ -5,7 +5,7 @@
 //! ros2-client) receives and decodes messages, matches them by stamp ([`crate::sync`]) and hands
 //! frames to the worker through a [`mailbox::Mailbox`] where the newest frame wins. The worker
 //! (`worker`) owns the [`Pipeline`] and runs exactly what `metapose replay` runs
-//! ([`crate::ros::frame`], [`crate::ros::convert`]); the node adds no pipeline code. The output
+//! ([`crate::frontend::frame`], [`crate::frontend::convert`]); the node adds no pipeline code. The output
 //! side (`publish`) publishes what the worker returns, back on the tokio task. Every
 //! detection that comes in leaves as one `PoseFailure`, scored or with the reason it was not
 //! (including frames dropped as stale). SIGINT/SIGTERM stop intake, flush what is pending and in
@@ -25,11 +25,11 @@ use std::time::{Duration, SystemTime};
 use futures::stream::{select_all, StreamExt};
 
 use crate::detector::DetectorError;
+use crate::frontend::convert::OutputSettings;
+use crate::frontend::cooldown::Cooldown;
 use crate::keypoints::{KeypointNetwork, NetworkError};
+use crate::live::dds::{self, resolve_name, DdsError, DdsOptions};
 use crate::pipeline::{Pipeline, PipelineConfig};
-use crate::ros::convert::OutputSettings;
-use crate::ros::cooldown::Cooldown;
-use crate::ros::dds::{self, resolve_name, DdsError, DdsOptions};
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::vision_msgs::Detection2DArray;

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use serde_yaml::Value;
 
-use crate::ros::convert::GatePolicy;
+use crate::frontend::convert::GatePolicy;
 
 /// A bad argument, params file or parameter value.
 #[derive(Debug, thiserror::Error)]

@@ -5,7 +5,7 @@ use ros2_client::Publisher;
 
 use super::stats::Stats;
 use super::worker::Done;
-use crate::ros::cooldown::Cooldown;
+use crate::frontend::cooldown::Cooldown;
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::CompressedImage;

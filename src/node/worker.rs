@@ -6,9 +6,9 @@ use std::time::Instant;
 
 use super::intake::Job;
 use super::mailbox::{Mailbox, Next};
+use crate::frontend::convert::{frame_outputs, FrameOutputs, OutputSettings};
+use crate::frontend::frame::{axis_lengths_mm, OverlayJob};
 use crate::pipeline::Pipeline;
-use crate::ros::convert::{frame_outputs, FrameOutputs, OutputSettings};
-use crate::ros::frame::{axis_lengths_mm, OverlayJob};
 use crate::ros::msgs::sensor_msgs::CompressedImage;
 
 /// What the worker hands back.

@@ -1,18 +1,11 @@
-//! ROS 2 messages as metapose reads and writes them: the types ([`msgs`]), their definitions
-//! ([`schema`]: the `.msg` text bags carry), CDR serialisation with the 4-byte encapsulation
-//! header rosbag2 and DDS put in front of every payload, and the conversions between messages
-//! and the pipeline's own types ([`convert`]).
+//! ROS 2 messages as metapose reads and writes them: the types ([`msgs`], named by package:
+//! `geometry_msgs::Pose`, `vision_msgs::Detection2D`), their definitions ([`schema`]: the `.msg`
+//! text bags carry), and CDR serialisation with the 4-byte encapsulation header rosbag2 and DDS
+//! put in front of every payload.
 //!
 //! Units follow ROS: metres and quaternions in messages, pixels in boxes and images. The
-//! pipeline works in millimetres; [`convert`] is the one place that converts.
+//! pipeline works in millimetres; [`crate::frontend::convert`] is the one place that converts.
 
-#[cfg(feature = "onnx")]
-pub mod convert;
-pub mod cooldown;
-#[cfg(feature = "ros2")]
-pub mod dds;
-#[cfg(feature = "onnx")]
-pub mod frame;
 pub mod msgs;
 pub mod schema;
 

@@ -486,6 +486,7 @@ fn setup_scene(cfg: &SynthConfig, assets: &Assets, rng: &mut Pcg64) -> SceneSetu
     }
 }
 
+/// A camera looking at the scene: the transform `cam_from_world`.
 fn sample_camera(rng: &mut Pcg64, s: &SceneSetup) -> Pose {
     let distance = rng.random_range(400.0..1200.0);
     let elevation = rng.random_range(15.0..80.0);
@@ -576,10 +577,10 @@ fn probe_view(
     probe: &mut Renderer,
     s: &SceneSetup,
     assets: &Assets,
-    cam: &Pose,
+    cam_from_world: &Pose,
     light: crate::render::Light,
 ) -> Result<Histogram, SynthError> {
-    let inst = instances(s, assets, cam, true, None);
+    let inst = instances(s, assets, cam_from_world, true, None);
     let view = View {
         intrinsics: probe_intrinsics(&s.intrinsics),
         width: PROBE_W,
@@ -666,10 +667,16 @@ fn render_image(
     main: &mut Renderer,
     s: &SceneSetup,
     assets: &Assets,
-    cam: &Pose,
+    cam_from_world: &Pose,
     light: crate::render::Light,
 ) -> Result<(RgbImage, Vec<f32>, Vec<u16>, Vec<InstanceGt>), SynthError> {
-    let inst = instances(s, assets, cam, false, Some((&s.intrinsics, WIDTH, HEIGHT)));
+    let inst = instances(
+        s,
+        assets,
+        cam_from_world,
+        false,
+        Some((&s.intrinsics, WIDTH, HEIGHT)),
+    );
     let view = View {
         intrinsics: s.intrinsics,
         width: WIDTH,

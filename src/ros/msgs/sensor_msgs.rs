@@ -25,7 +25,7 @@ pub struct Image {
 }
 
 impl Image {
-    /// 8-bit RGB as an `rgb8` message (unpadded rows); `ros::convert::image_to_rgb` reads it
+    /// 8-bit RGB as an `rgb8` message (unpadded rows); `frontend::convert::image_to_rgb` reads it
     /// back.
     pub fn rgb8(header: Header, image: image::RgbImage) -> Self {
         let (width, height) = image.dimensions();

@@ -9,8 +9,8 @@ use std::pin::Pin;
 use futures::{Stream, StreamExt};
 use std::time::{Duration, Instant, SystemTime};
 
-use super::{BagError, BagOptions, BagWriter, ChannelId};
-use crate::ros::dds::{self, DdsOptions};
+use super::dds::{self, DdsOptions};
+use crate::bag::{BagError, BagOptions, BagWriter, ChannelId};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};

@@ -7,17 +7,18 @@
 
 use image::RgbImage;
 
-use super::msgs::geometry_msgs::{Pose, PoseWithCovariance, Vector3};
-use super::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
-use super::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
-use super::msgs::std_msgs::Header;
-use super::msgs::vision_msgs::{
+use crate::camera::{Camera, CameraError, CameraInfoModel};
+use crate::geometry::Pose;
+use crate::keypoints::{ModelCard, ModelExtent};
+use crate::mask::LabelImage;
+use crate::ros::msgs::geometry_msgs::{self, PoseWithCovariance, Vector3};
+use crate::ros::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
+use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::std_msgs::Header;
+use crate::ros::msgs::vision_msgs::{
     BoundingBox2D, BoundingBox3D, Detection2DArray, Detection3D, Detection3DArray,
     ObjectHypothesis, ObjectHypothesisWithPose,
 };
-use crate::camera::{Camera, CameraError, CameraInfoModel};
-use crate::keypoints::{ModelCard, ModelExtent};
-use crate::mask::LabelImage;
 
 /// Why an input message could not be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -272,10 +273,10 @@ pub struct OutputSettings {
 }
 
 /// The model's bounding box `extent` at `pose` (model → camera), camera frame, m.
-pub fn object_box(pose: &crate::geometry::Pose, extent: &ModelExtent) -> BoundingBox3D {
+pub fn object_box(pose: &Pose, extent: &ModelExtent) -> BoundingBox3D {
     let centre_mm = pose.rotation * extent.centre() + pose.translation_mm;
     BoundingBox3D {
-        center: Pose::from_pose_mm(&crate::geometry::Pose::new(pose.rotation, centre_mm)),
+        center: geometry_msgs::Pose::from_pose_mm(&Pose::new(pose.rotation, centre_mm)),
         size: Vector3 {
             x: extent.size[0] / 1000.0,
             y: extent.size[1] / 1000.0,
@@ -322,7 +323,11 @@ pub fn frame_outputs(
         };
         let object = r.obj_id.and_then(|id| card.object_by_id(id));
         let name = object.map(|o| o.name.clone()).unwrap_or_default();
-        let pose = r.pose.as_ref().map(Pose::from_pose_mm).unwrap_or_default();
+        let pose = r
+            .pose
+            .as_ref()
+            .map(geometry_msgs::Pose::from_pose_mm)
+            .unwrap_or_default();
         let extent = object.and_then(|o| o.extent_mm);
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
         let reason = r.status.reason().unwrap_or_default();
@@ -492,7 +497,7 @@ mod tests {
         // A 90° turn about z (model x → camera y), model origin 1 m ahead; the model box spans
         // x 0..40, y −10..10, z −5..25 mm, so its centre (20, 0, 10) mm lands at (0, 20, 1010).
         let rotation = nalgebra::Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
-        let pose = crate::geometry::Pose::new(rotation, nalgebra::Vector3::new(0.0, 0.0, 1000.0));
+        let pose = Pose::new(rotation, nalgebra::Vector3::new(0.0, 0.0, 1000.0));
         let extent = ModelExtent {
             min: [0.0, -10.0, -5.0],
             size: [40.0, 20.0, 30.0],

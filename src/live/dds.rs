@@ -13,7 +13,7 @@ use ros2_client::{
 };
 use serde::{Serialize, Serializer};
 
-use super::RosMessage;
+use crate::ros::RosMessage;
 
 /// Why DDS could not be set up.
 #[derive(Debug, thiserror::Error)]

@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use ros2_client::Publisher;
 
-use super::{BagError, BagReader};
-use crate::ros::dds::{self, DdsOptions, RawCdr};
+use super::dds::{self, DdsOptions, RawCdr};
+use crate::bag::{BagError, BagReader};
 
 /// Playback settings.
 #[derive(Debug, Clone)]

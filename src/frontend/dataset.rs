@@ -6,11 +6,11 @@
 
 use std::collections::BTreeMap;
 
-use super::records::Record;
 use crate::bop::boxes::simulated_boxes;
 pub use crate::bop::boxes::BoxNoise;
 use crate::bop::{BopDataset, BopError, BopFrame, ModelInfo, ReadOptions};
 use crate::camera::Camera;
+use crate::eval::records::Record;
 use crate::geometry::Pose;
 use crate::geometry::{
     rotation_error_deg, rotation_error_sym_deg, symmetry_transforms, translation_error_mm,

@@ -4,7 +4,7 @@
 
 use std::collections::HashMap;
 
-use super::msgs::metapose_msgs::ReestimationRequest;
+use crate::ros::msgs::metapose_msgs::ReestimationRequest;
 
 /// Last request stamp per object.
 #[derive(Debug, Clone, Default)]

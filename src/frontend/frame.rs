@@ -9,16 +9,16 @@ use image::RgbImage;
 use nalgebra::Point2;
 
 use super::convert::{camera_from_info, detections_from_msg, FrameOutputs, InputDetection};
-use super::msgs::metapose_msgs::PoseFailure;
-use super::msgs::sensor_msgs::{CameraInfo, CompressedImage};
-use super::msgs::std_msgs::Header;
-use super::msgs::vision_msgs::Detection2DArray;
 use crate::camera::Camera;
 use crate::geometry::Pose;
 use crate::keypoints::{ModelCard, NetworkError, RgbView};
 use crate::mask::LabelImage;
 use crate::overlay::{self, OverlayObject};
 use crate::pipeline::{Frame, InputReason, ObjectResult, Pipeline, Status};
+use crate::ros::msgs::metapose_msgs::PoseFailure;
+use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage};
+use crate::ros::msgs::std_msgs::Header;
+use crate::ros::msgs::vision_msgs::Detection2DArray;
 use crate::sync::{DropReason, FrameSync, SyncEvent};
 
 /// A decoded image (or why it could not be decoded) with its header.

@@ -1,0 +1,17 @@
+//! The front end shared by the node, the bag replay and the dataset evaluation: inputs (ROS
+//! messages matched by stamp, or BOP frames) become pipeline work, and pipeline results become
+//! outputs (ROS messages, overlays, evaluation records). Only the transport differs between
+//! the node and the replay; this module is everything else.
+//!
+//! - [`convert`]: ROS messages ↔ pipeline types (metres ↔ millimetres, quaternions, boxes),
+//! - [`frame`]: a matched frame → pipeline work → results and outputs,
+//! - [`cooldown`]: per-object cooldown of re-estimation requests,
+//! - [`dataset`]: the pipeline over a BOP split, one evaluation record per ground-truth object.
+
+#[cfg(feature = "onnx")]
+pub mod convert;
+pub mod cooldown;
+#[cfg(feature = "onnx")]
+pub mod dataset;
+#[cfg(feature = "onnx")]
+pub mod frame;
