@@ -1,5 +1,7 @@
-//! Renderer throughput for the synth workload: 640×480, 8 objects of a few thousand triangles on
-//! a support plane, colour + depth + ids + one silhouette per object per image.
+//! Renderer throughput on a clutter-free grid: 640×480, 8 objects of a few thousand triangles in
+//! a 4×2 grid on a support plane, colour + depth + ids + one silhouette per object per image.
+//! This is the renderer alone on a synth-sized frame, not `metapose synth`'s throughput: the
+//! testbed's images add distractors and occluders, probe candidate views and write files.
 //!
 //! `cargo bench --bench render` (optionally `-- --frames N`). Meshes: the PLYs in
 //! `$METAPOSE_BENCH_MODELS` or `models/obj_*.ply` when present, else procedural spheres of
@@ -180,7 +182,7 @@ fn main() {
         o.ids.iter().filter(|&&i| i != 0).count() + s.len()
     });
     println!(
-        "synth workload: {ips:.1} images/s (target >= 20): {}",
+        "grid of 8 objects, all outputs: {ips:.1} images/s (target >= 20): {}",
         if ips >= 20.0 { "ok" } else { "BELOW TARGET" }
     );
 }

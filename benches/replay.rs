@@ -4,7 +4,8 @@
 //!    crops per batched run, 2 onnxruntime threads as the replay), alternating with `metapose
 //!    replay bags/demo.mcap` with everything on (detectors, overlays, results bag) and with
 //!    `--no-overlays`: wall and CPU seconds, medians of three rounds, and what everything but the
-//!    network adds to the network's time.
+//!    network adds to the network's time. Both sides time the same span: the network loop here,
+//!    the replay call there (the summary's `wall_s` and `cpu_s`; model loading excluded).
 //! 2. Where the CPU outside the network goes: JPEG decoding of an input frame and JPEG encoding
 //!    of an overlay, per frame, on one thread.
 //! 3. Peak RSS of a replay of the demo bag and of a bag 10x longer (the demo's frames repeated

@@ -15,7 +15,10 @@ use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 use std::time::Instant;
 
 use crate::bag::{BagError, BagOptions, BagReader, BagWriter, Topics};
+use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, ReportExtras};
 use crate::eval::records::Record;
+use crate::eval::report::ProtocolSettings;
+use crate::eval::runtime::runtime_table;
 use crate::frontend::convert::{
     compressed_to_rgb, frame_outputs, image_to_rgb, labels_from_image, FrameOutputs, GatePolicy,
     InputDetection, OutputSettings,
@@ -25,6 +28,7 @@ use crate::frontend::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
 use crate::frontend::frame::{
     axis_lengths_mm, push_paired, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame,
 };
+use crate::keypoints::ModelCard;
 use crate::mask::LabelImage;
 use crate::pipeline::{ObjectResult, Pipeline};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
@@ -129,8 +133,12 @@ pub struct ReplaySummary {
     pub dropped_images: BTreeMap<String, u64>,
     /// Where and why reading stopped early, when the bag is damaged.
     pub damage: Option<String>,
-    /// Wall time of the whole replay, s.
+    /// Wall time of the whole replay (bag open to results bag closed; the model was loaded
+    /// before), s.
     pub wall_s: f64,
+    /// CPU time of the process over the same span (every thread: reader, pipeline, writer), s;
+    /// `None` where the platform does not say (`/proc/self/stat`).
+    pub cpu_s: Option<f64>,
     /// Time inside the keypoint network (crop + inference + decode), s.
     pub network_s: f64,
 }
@@ -142,6 +150,40 @@ pub struct ReplayOutput {
     pub summary: ReplaySummary,
     /// One record per detection that has ground truth in the bag.
     pub records: Vec<Record>,
+}
+
+impl ReplayOutput {
+    /// Runs the paper's protocol on the records and writes the report folder `dir` (as
+    /// `metapose eval` does, without the conformal baseline, which needs a calibration split);
+    /// returns the report's Markdown, or `None` when the bag had no ground truth for its
+    /// detections (no records, no report).
+    ///
+    /// # Errors
+    /// [`FolderError`] when the folder cannot be written.
+    pub fn write_report(
+        &mut self,
+        dir: &Path,
+        bag_name: &str,
+        card: &ModelCard,
+        settings: &ProtocolSettings,
+    ) -> Result<Option<String>, FolderError> {
+        if self.records.is_empty() {
+            return Ok(None);
+        }
+        let runtime = runtime_table(&self.records);
+        let (_, md) = write_report_folder(
+            dir,
+            bag_name,
+            &mut self.records,
+            &model_keypoints(&card.objects),
+            settings,
+            ReportExtras {
+                conformal: None,
+                runtime,
+            },
+        )?;
+        Ok(Some(md))
+    }
 }
 
 /// Why a replay could not run at all (damage inside the bag is not one: see
@@ -376,6 +418,7 @@ pub fn replay(
     mut progress: impl FnMut(u64),
 ) -> Result<ReplayOutput, ReplayError> {
     let start = Instant::now();
+    let cpu_start = crate::process_stats::cpu_seconds();
     let (work_tx, work_rx) = sync_channel::<Work>(4);
     let (out_tx, out_rx) = sync_channel::<Written>(4);
     let mut result = ReplayOutput::default();
@@ -507,6 +550,9 @@ pub fn replay(
     });
     written?;
     result.summary.wall_s = start.elapsed().as_secs_f64();
+    result.summary.cpu_s = cpu_start
+        .zip(crate::process_stats::cpu_seconds())
+        .map(|(a, b)| b - a);
     Ok(result)
 }
 

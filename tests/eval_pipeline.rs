@@ -178,12 +178,12 @@ fn eval_scores_every_detection_and_caches_records() {
             .modified()
             .unwrap()
     };
-    let before = modified("records.key.json");
+    let before = modified("cache/records.key.json");
     let t0 = std::time::Instant::now();
     let (_, log) = run_logged(&eval_args);
     assert!(log.contains("records cache hit"), "{log}");
     assert!(!log.contains("records cache miss"), "{log}");
-    assert_eq!(modified("records.key.json"), before);
+    assert_eq!(modified("cache/records.key.json"), before);
     let again: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("report.json")).unwrap())
             .unwrap();

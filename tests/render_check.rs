@@ -266,22 +266,28 @@ fn segmenter_masks_replace_the_mask_head() {
     assert!(s_without.iter().all(|s| s == "head"), "{s_without:?}");
     // Same keypoints and poses either way: only the observed mask differs.
     assert_eq!(s_with.len(), s_without.len());
-    // With the true visible masks, good poses (< 10°) have a smaller Chamfer distance than
-    // bad ones (> 45°), on average.
-    let mean = |lo: f64, hi: f64| {
-        let v: Vec<f64> = with
-            .iter()
-            .filter(|r| r["render"].is_object())
-            .filter(|r| (lo..hi).contains(&r["rot_err_deg"].as_f64().unwrap()))
-            .map(|r| r["render"]["mask"]["chamfer_px"].as_f64().unwrap())
-            .collect();
-        (v.iter().sum::<f64>() / v.len().max(1) as f64, v.len())
-    };
-    let (good, n_good) = mean(0.0, 10.0);
-    let (bad, n_bad) = mean(45.0, 181.0);
-    eprintln!("segmenter masks: Chamfer {good:.2} px over {n_good} good poses, {bad:.2} px over {n_bad} bad ones");
-    if n_good > 0 && n_bad > 0 {
-        assert!(good < bad, "{good} vs {bad}");
-    }
+    // With the true visible masks, the better half of the poses (by rotation error) has a
+    // smaller Chamfer distance to its render than the worse half, on average.
+    let mut scored: Vec<(f64, f64)> = with
+        .iter()
+        .filter(|r| r["render"].is_object())
+        .map(|r| {
+            (
+                r["rot_err_deg"].as_f64().unwrap(),
+                r["render"]["mask"]["chamfer_px"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert!(scored.len() >= 4, "{} render checks", scored.len());
+    scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let half = scored.len() / 2;
+    let mean = |v: &[(f64, f64)]| v.iter().map(|x| x.1).sum::<f64>() / v.len() as f64;
+    let (good, bad) = (mean(&scored[..half]), mean(&scored[scored.len() - half..]));
+    eprintln!(
+        "segmenter masks: Chamfer {good:.2} px over the {half} best poses (rotation error ≤ {:.1}°), {bad:.2} px over the {half} worst (≥ {:.1}°)",
+        scored[half - 1].0,
+        scored[scored.len() - half].0
+    );
+    assert!(good < bad, "{good} vs {bad}");
     std::fs::remove_dir_all(&dir).unwrap();
 }

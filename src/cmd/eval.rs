@@ -1,23 +1,13 @@
 //! `metapose eval`: the pipeline over a BOP dataset (records cached), the paper's protocol for
 //! every method, and the report (`report.json`, `report.md`, `records.jsonl`).
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use anyhow::Context;
-use metapose::bop::BopDataset;
-use metapose::conformal::Sampling;
-use metapose::eval::cache::{CacheKey, Lookup, Miss, RecordsCache};
-use metapose::eval::conformal::{annotate, calibrate, CropScale};
-use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
-use metapose::eval::records::Record;
-use metapose::eval::report::ProtocolSettings;
-use metapose::eval::runtime::runtime_table;
-use metapose::frontend::dataset::{run_dataset_with, BoxNoise, DatasetRun};
-use metapose::keypoints::{KeypointModel, KeypointNetwork};
+use metapose::frontend::dataset::BoxNoise;
+use metapose::frontend::evaluation::{self, EvalConfig};
+use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::{Pipeline, PipelineConfig, PnpWeights};
 use metapose::pnp::PnpParams;
-use metapose::render_check::RenderChecker;
 
 /// Arguments of `metapose eval`.
 #[derive(clap::Args, Debug)]
@@ -83,107 +73,9 @@ pub struct Args {
     full: bool,
 }
 
-/// The records of one split: from the cache in `report/<name>.jsonl` when its key matches,
-/// else from running the pipeline (and then cached).
-fn split_records(
-    args: &Args,
-    split: &str,
-    name: &str,
-    pipeline: &mut Pipeline,
-) -> anyhow::Result<Vec<Record>> {
-    let dataset = BopDataset::open(&args.dataset, split)?;
-    let mut files = pipeline.network().card().files(&args.model);
-    if pipeline.full_enabled() {
-        // Meta Pose-Full renders the dataset's meshes.
-        let models = args.dataset.join("models");
-        let mut meshes: Vec<PathBuf> = std::fs::read_dir(&models)
-            .with_context(|| format!("listing {}", models.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file())
-            .collect();
-        meshes.sort();
-        files.extend(meshes);
-    }
-    let mut run = BTreeMap::from([
-        (
-            "box_centre_noise".to_string(),
-            format!("{:?}", args.box_centre_noise),
-        ),
-        (
-            "box_scale_noise".to_string(),
-            format!("{:?}", args.box_scale_noise),
-        ),
-        ("seed".to_string(), args.seed.to_string()),
-        ("max_images".to_string(), format!("{:?}", args.max_images)),
-        ("full".to_string(), pipeline.full_enabled().to_string()),
-    ]);
-    for (object, digest) in pipeline.detector_digests() {
-        run.insert(format!("detector.{object}"), digest);
-    }
-    let key = CacheKey::new(
-        &args.dataset,
-        split,
-        &files,
-        pipeline.config().fingerprint(),
-        run,
-    )?;
-    let cache = RecordsCache::new(&args.report);
-    let lookup = if args.fresh {
-        Lookup::Miss(Miss::Fresh)
-    } else {
-        cache.lookup(name, &key)
-    };
-    match lookup {
-        Lookup::Hit(records) => {
-            tracing::info!(name, split, n = records.len(), "records cache hit");
-            return Ok(records);
-        }
-        Lookup::Miss(why) => {
-            tracing::info!(name, split, %why, "records cache miss: running the pipeline")
-        }
-    }
-    let noise = (args.box_centre_noise > 0.0 || args.box_scale_noise > 0.0).then_some(BoxNoise {
-        centre_sigma: args.box_centre_noise,
-        scale_sigma: args.box_scale_noise,
-        seed: args.seed,
-    });
-    let mut total = 0usize;
-    for &id in dataset.scene_ids() {
-        total += dataset.scene(id)?.camera.len();
-    }
-    let total = total.min(args.max_images.unwrap_or(usize::MAX));
-    let bar = indicatif::ProgressBar::new(total as u64).with_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:40} {pos}/{len} images {per_sec} eta {eta} {msg}",
-        )
-        .expect("valid template"),
-    );
-    bar.set_message(split.to_string());
-    let mut out = Vec::new();
-    run_dataset_with(
-        &dataset,
-        pipeline,
-        &DatasetRun {
-            noise,
-            max_images: args.max_images,
-        },
-        |recs, images| {
-            out.extend(recs);
-            bar.set_position(images as u64);
-            bar.set_message(format!("{split}: {} detections", out.len()));
-        },
-    )?;
-    bar.finish();
-    cache.store(name, &key, &out)?;
-    Ok(out)
-}
-
 /// Runs the evaluation.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&args.report)
-        .with_context(|| format!("creating {}", args.report.display()))?;
     let network = KeypointNetwork::load(&args.model, args.threads)?;
-    let card = network.card().clone();
     let defaults = PipelineConfig::default();
     let config = PipelineConfig {
         min_confidence: args.min_confidence,
@@ -199,70 +91,49 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..defaults
     };
     let mut pipeline = Pipeline::new(network, config);
-    let model_kp = model_keypoints(&card.objects);
-    let crop = CropScale {
-        factor: card.crop.factor,
-        grid: card.output.width,
-    };
-    if args.calibration_split == args.split {
-        anyhow::bail!(
-            "--calibration-split must differ from --split (the calibration is held apart)"
-        );
-    }
-    // The calibration split needs keypoints only: it runs before Meta Pose-Full is switched on.
-    let calibration = if args.dataset.join(&args.calibration_split).is_dir() {
-        let recs = split_records(&args, &args.calibration_split, "calibration", &mut pipeline)?;
-        Some(calibrate(&recs, &model_kp, crop, args.conformal_alpha)?)
-    } else {
-        tracing::warn!(
-            split = %args.calibration_split,
-            "no calibration split: the conformal baseline is left out"
-        );
-        None
-    };
-    if args.full {
-        let checker = RenderChecker::new(&args.dataset.join("models"), &card)
-            .context("Meta Pose-Full needs a renderer (launch-free-scripts/env-render.sh)")?;
-        pipeline.enable_full(checker)?;
-    }
-    let mut records = split_records(&args, &args.split, "records", &mut pipeline)?;
-    let mut extras = ReportExtras::default();
-    if let Some(calibrations) = calibration {
-        let sampling = Sampling {
-            poses: args.conformal_poses,
-            min_confidence: pipeline.config().min_confidence,
-            pnp: pipeline.config().pnp,
-            seed: args.seed,
-        };
-        let summary = annotate(
-            &mut records,
-            &model_kp,
-            &calibrations,
-            crop,
-            &sampling,
-            &format!("{} ({})", args.dataset.display(), args.calibration_split),
-        );
-        tracing::info!(
-            coverage = summary.coverage,
-            alpha = args.conformal_alpha,
-            "conformal sets"
-        );
-        extras.conformal = Some(summary);
-    }
-    extras.runtime = runtime_table(&records);
-    let settings = ProtocolSettings {
-        taus_deg: args.tau.clone(),
+    let eval = EvalConfig {
+        dataset: args.dataset,
+        split: args.split,
+        report: args.report,
+        model: args.model,
+        taus_deg: args.tau,
         folds: args.folds,
         seed: args.seed,
+        noise: (args.box_centre_noise > 0.0 || args.box_scale_noise > 0.0).then_some(BoxNoise {
+            centre_sigma: args.box_centre_noise,
+            scale_sigma: args.box_scale_noise,
+            seed: args.seed,
+        }),
+        max_images: args.max_images,
+        fresh: args.fresh,
+        calibration_split: args.calibration_split,
+        conformal_alpha: args.conformal_alpha,
+        conformal_poses: args.conformal_poses,
+        full: args.full,
     };
-    let (_, md) = write_report_folder(
-        &args.report,
-        &format!("{} ({})", args.dataset.display(), args.split),
-        &mut records,
-        &model_kp,
-        &settings,
-        extras,
-    )?;
-    print!("{md}");
+    // One bar per split the pipeline runs on (none for a cache hit).
+    let mut bar: Option<(String, indicatif::ProgressBar)> = None;
+    let out = evaluation::run(&eval, &mut pipeline, |p| {
+        if bar.as_ref().is_none_or(|(split, _)| split != p.split) {
+            if let Some((_, done)) = bar.take() {
+                done.finish();
+            }
+            let b = indicatif::ProgressBar::new(p.total as u64).with_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:40} {pos}/{len} images {per_sec} eta {eta} {msg}",
+                )
+                .expect("valid template"),
+            );
+            bar = Some((p.split.to_string(), b));
+        }
+        if let Some((_, b)) = &bar {
+            b.set_position(p.images as u64);
+            b.set_message(format!("{}: {} detections", p.split, p.detections));
+        }
+    })?;
+    if let Some((_, b)) = bar {
+        b.finish();
+    }
+    print!("{}", out.markdown);
     Ok(())
 }

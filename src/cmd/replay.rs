@@ -5,9 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::bop::read_models_info;
-use metapose::eval::folder::{model_keypoints, write_report_folder, ReportExtras};
 use metapose::eval::report::ProtocolSettings;
-use metapose::eval::runtime::runtime_table;
 use metapose::frontend::convert::GatePolicy;
 use metapose::frontend::dataset::Symmetries;
 use metapose::keypoints::{KeypointModel, KeypointNetwork};
@@ -155,7 +153,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .expect("valid template"),
     );
     bar.set_message(format!("{} MB", total >> 20));
-    let out = replay(&args.bag, &args.out, &mut pipeline, &options, |n| {
+    let mut out = replay(&args.bag, &args.out, &mut pipeline, &options, |n| {
         bar.set_position(n)
     })?;
     bar.finish_and_clear();
@@ -175,34 +173,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         line["peak_rss_mb"] = serde_json::json!(mb);
     }
     if let Some(cpu) = cpu_seconds() {
-        line["cpu_s"] = serde_json::json!(cpu);
+        // The whole process, model loading included (the summary's cpu_s is the replay's).
+        line["process_cpu_s"] = serde_json::json!(cpu);
     }
     println!("{line}");
     if let Some(dir) = &args.report {
-        let mut records = out.records;
-        if records.is_empty() {
-            tracing::warn!("the bag has no ground truth for its detections: no report");
-        } else {
-            let settings = ProtocolSettings {
-                taus_deg: args.tau.clone(),
-                folds: args.folds,
-                seed: args.seed,
-            };
-            let runtime = runtime_table(&records);
-            let (_, md) = write_report_folder(
-                dir,
-                &args.bag.display().to_string(),
-                &mut records,
-                &model_keypoints(&card.objects),
-                &settings,
-                ReportExtras {
-                    conformal: None,
-                    runtime,
-                },
-            )?;
-            eprint!("{md}");
+        let settings = ProtocolSettings {
+            taus_deg: args.tau.clone(),
+            folds: args.folds,
+            seed: args.seed,
+        };
+        match out.write_report(dir, &args.bag.display().to_string(), &card, &settings)? {
+            Some(md) => eprint!("{md}"),
+            None => tracing::warn!("the bag has no ground truth for its detections: no report"),
         }
     }
+    let s = &out.summary;
     if let Some(damage) = &s.damage {
         anyhow::bail!(
             "input bag damaged: {damage}; the results of the {} frames before it are in {}",

@@ -6,12 +6,15 @@
 //! - [`convert`]: ROS messages ↔ pipeline types (metres ↔ millimetres, quaternions, boxes),
 //! - [`frame`]: a matched frame → pipeline work → results and outputs,
 //! - [`cooldown`]: per-object cooldown of re-estimation requests,
-//! - [`dataset`]: the pipeline over a BOP split, one evaluation record per ground-truth object.
+//! - [`dataset`]: the pipeline over a BOP split, one evaluation record per ground-truth object,
+//! - [`evaluation`]: `metapose eval` (records cached, conformal calibration, protocol, report).
 
 #[cfg(feature = "onnx")]
 pub mod convert;
 pub mod cooldown;
 #[cfg(feature = "onnx")]
 pub mod dataset;
+#[cfg(feature = "onnx")]
+pub mod evaluation;
 #[cfg(feature = "onnx")]
 pub mod frame;
