@@ -127,7 +127,7 @@ pub struct RecordsCache {
 }
 
 impl RecordsCache {
-    /// A cache in `dir` (the report folder).
+    /// A cache in `dir` (made when the first record set is stored).
     pub fn new(dir: &Path) -> Self {
         Self {
             dir: dir.to_path_buf(),
@@ -177,6 +177,10 @@ impl RecordsCache {
         records: &[Record],
     ) -> Result<(), RecordsError> {
         let (path, key_path) = self.paths(name);
+        std::fs::create_dir_all(&self.dir).map_err(|source| RecordsError::Io {
+            path: self.dir.display().to_string(),
+            source,
+        })?;
         let _ = std::fs::remove_file(&key_path);
         write_records(&path, records)?;
         let text = serde_json::to_string_pretty(key).expect("a key serialises");
