@@ -116,15 +116,12 @@ impl Renderer {
     }
 
     /// Each silhouette's conservative window, shelf-packed into the atlas (made large enough);
-    /// instances whose window is empty (off the image, behind the camera, no triangles) come
-    /// back apart, to be reported with an empty silhouette.
-    fn plan_silhouettes(
-        &mut self,
-        view: &View,
-    ) -> Result<(Vec<Tile>, Vec<(usize, PixelRect)>), RenderError> {
+    /// the indices of instances whose window is empty (off the image, behind the camera, no
+    /// triangles) come back apart, to be reported with an empty silhouette.
+    fn plan_silhouettes(&mut self, view: &View) -> Result<(Vec<Tile>, Vec<usize>), RenderError> {
         let (w, h) = (view.width, view.height);
         let mut rects: Vec<(usize, PixelRect)> = Vec::new();
-        let mut empty: Vec<(usize, PixelRect)> = Vec::new();
+        let mut empty: Vec<usize> = Vec::new();
         for (i, inst) in view.instances.iter().enumerate() {
             if inst.id == 0 {
                 continue;
@@ -138,7 +135,7 @@ impl Renderer {
                 view.near_mm,
             );
             if r.is_empty() || self.meshes[inst.mesh.0].index_count == 0 {
-                empty.push((i, PixelRect::default()));
+                empty.push(i);
             } else {
                 rects.push((i, r));
             }
@@ -502,7 +499,7 @@ impl Renderer {
         view: &View,
         tiles: &[Tile],
         layout: &SilhouetteLayout,
-        empty: Vec<(usize, PixelRect)>,
+        empty: Vec<usize>,
     ) -> Result<Vec<Silhouette>, RenderError> {
         let mut sils: Vec<Silhouette> = Vec::with_capacity(tiles.len() + empty.len());
         if layout.total > 0 {
@@ -531,11 +528,11 @@ impl Renderer {
             drop(data);
             rb.unmap();
         }
-        for (i, r) in empty {
+        for i in empty {
             sils.push(Silhouette {
                 id: view.instances[i].id,
                 instance: i,
-                rect: r,
+                rect: PixelRect::default(),
                 depth_mm: Vec::new(),
             });
         }
