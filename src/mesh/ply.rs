@@ -261,40 +261,7 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, MeshError> {
                 let el = elements
                     .last_mut()
                     .ok_or_else(|| herr(lineno, "property before any element".into()))?;
-                let t = words.next().unwrap_or("");
-                let prop = if t == "list" {
-                    let ct = words.next().unwrap_or("");
-                    let it = words.next().unwrap_or("");
-                    let (Some(ct), Some(it)) = (Scalar::parse(ct), Scalar::parse(it)) else {
-                        return Err(herr(lineno, format!("bad list types {ct:?} {it:?}")));
-                    };
-                    if !ct.is_integer() {
-                        return Err(herr(
-                            lineno,
-                            format!("list count type {ct:?} is not integer"),
-                        ));
-                    }
-                    Property {
-                        name: String::new(),
-                        list: Some(ct),
-                        ty: it,
-                    }
-                } else {
-                    let ty = Scalar::parse(t)
-                        .ok_or_else(|| herr(lineno, format!("unknown property type {t:?}")))?;
-                    Property {
-                        name: String::new(),
-                        list: None,
-                        ty,
-                    }
-                };
-                let name = words
-                    .next()
-                    .ok_or_else(|| herr(lineno, "property without a name".into()))?;
-                el.props.push(Property {
-                    name: name.to_string(),
-                    ..prop
-                });
+                el.props.push(parse_property(path, lineno, words)?);
             }
             "end_header" => break,
             other => {
@@ -311,6 +278,42 @@ fn parse_header(path: &Path, bytes: &[u8]) -> Result<Header, MeshError> {
         elements,
         texture_file,
         body_start: pos,
+    })
+}
+
+/// The rest of a `property` line: `float x`, or `list uchar int vertex_indices`.
+fn parse_property<'a>(
+    path: &Path,
+    lineno: usize,
+    mut words: impl Iterator<Item = &'a str>,
+) -> Result<Property, MeshError> {
+    let herr = |message: String| MeshError::Header {
+        path: path.to_path_buf(),
+        line: lineno,
+        message,
+    };
+    let t = words.next().unwrap_or("");
+    let (list, ty) = if t == "list" {
+        let ct = words.next().unwrap_or("");
+        let it = words.next().unwrap_or("");
+        let (Some(ct), Some(it)) = (Scalar::parse(ct), Scalar::parse(it)) else {
+            return Err(herr(format!("bad list types {ct:?} {it:?}")));
+        };
+        if !ct.is_integer() {
+            return Err(herr(format!("list count type {ct:?} is not integer")));
+        }
+        (Some(ct), it)
+    } else {
+        let ty = Scalar::parse(t).ok_or_else(|| herr(format!("unknown property type {t:?}")))?;
+        (None, ty)
+    };
+    let name = words
+        .next()
+        .ok_or_else(|| herr("property without a name".into()))?;
+    Ok(Property {
+        name: name.to_string(),
+        list,
+        ty,
     })
 }
 
