@@ -35,8 +35,8 @@ pub struct Args {
     /// Folder of the failure detectors (`<object>.yaml`).
     #[arg(long, default_value = "config/detectors")]
     detectors: PathBuf,
-    /// τ of the live verdicts, degrees.
-    #[arg(long, default_value_t = 5.0)]
+    /// τ of the live verdicts, degrees (the node's `tau_deg`; `--tau-deg` works too).
+    #[arg(long, visible_alias = "tau-deg", default_value_t = 5.0)]
     verdict_tau: f64,
     /// Thresholds τ of the report, degrees.
     #[arg(long, default_value = "5,10", value_delimiter = ',')]
@@ -73,7 +73,7 @@ pub struct Args {
     no_overlays: bool,
     /// Least stamp time between two re-estimation requests for one object, s (the node's
     /// `reestimate_cooldown_s`).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, visible_alias = "reestimate-cooldown-s", default_value_t = 1.0)]
     reestimate_cooldown: f64,
     /// Who reaches the accepted topic: accepted_only or allow_no_detector (the node's
     /// `gate_policy`).
