@@ -132,9 +132,10 @@ fn node_with_full_answers_like_replay_full() {
         "node-full",
         &["-p", "full:=true", "-p", "detectors:=config/detectors-full"],
         &["--full", "--detectors", "config/detectors-full"],
-        // Five renders per frame on a 2-core CI machine beside the other tests: slower input,
-        // so that the newest-frame-wins mailbox drops nothing.
-        "0.25",
+        // Five renders per frame on a 2-core CI machine beside the other tests (p99 latency
+        // near 1 s when the cores are shared): slower input, so that the newest-frame-wins
+        // mailbox drops nothing.
+        "0.15",
     );
 }
 
