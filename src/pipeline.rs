@@ -967,9 +967,8 @@ mod tests {
 
     #[test]
     fn full_needs_a_model_with_masks() {
-        let net = placed(camera());
+        let mut net = placed(camera());
         assert!(!net.has_masks());
-        let mut net = net;
         let err = net
             .predict_with_masks(
                 &RgbView {

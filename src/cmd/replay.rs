@@ -188,11 +188,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None => tracing::warn!("the bag has no ground truth for its detections: no report"),
         }
     }
-    let s = &out.summary;
-    if let Some(damage) = &s.damage {
+    if let Some(damage) = &out.summary.damage {
         anyhow::bail!(
             "input bag damaged: {damage}; the results of the {} frames before it are in {}",
-            s.frames,
+            out.summary.frames,
             args.out.display()
         );
     }
