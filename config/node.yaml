@@ -1,6 +1,8 @@
 # Parameters of `metapose node` (ROS 2 params-file format). Start with
 #   metapose node --ros-args --params-file config/node.yaml [-p name:=value] [-r from:=to]
 # Paths are relative to the working directory. These values are the built-in defaults.
+# `metapose replay --params-file` and `metapose eval --params-file` read the same file (the
+# live-only transport, QoS and publishing parameters are then ignored).
 metapose:
   ros__parameters:
     # Keypoint network (model card beside the .onnx) and failure detectors (<object>.yaml).
@@ -11,6 +13,11 @@ metapose:
     # Per-object decision thresholds on the failure probability, replacing the trained t*:
     #   thresholds:
     #     ape: 0.3
+    # PnP: keypoints with confidence above min_confidence take part; RANSAC inlier threshold
+    # reprojection_px (px); pnp_weights binary (1 each, the paper) or confidence.
+    min_confidence: 0.3
+    reprojection_px: 8.0
+    pnp_weights: binary
     # Who reaches ~/accepted: accepted_only (a detector accepted the pose) or
     # allow_no_detector (also objects with a pose but no trained detector).
     gate_policy: accepted_only

@@ -33,7 +33,7 @@ enum Command {
     /// Bags: convert a BOP dataset to MCAP; play and record over DDS.
     Bag(cmd::bag::Args),
     /// Replay an MCAP bag through the pipeline; results bag and report.
-    Replay(cmd::replay::Args),
+    Replay(Box<cmd::replay::Args>),
     /// The live ROS 2 node (`--ros-args --params-file config/node.yaml …`).
     Node(cmd::node::Args),
 }
@@ -58,7 +58,7 @@ fn main() -> ExitCode {
         Command::TrainDetectors(args) => cmd::train_detectors::run(args),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Bag(args) => cmd::bag::run(args),
-        Command::Replay(args) => cmd::replay::run(args),
+        Command::Replay(args) => cmd::replay::run(*args),
         Command::Node(args) => cmd::node::run(args),
     };
     match result {

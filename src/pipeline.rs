@@ -262,6 +262,18 @@ pub enum PnpWeights {
     Confidence,
 }
 
+impl std::str::FromStr for PnpWeights {
+    type Err = String;
+    /// `binary` or `confidence`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "binary" => Ok(PnpWeights::Binary),
+            "confidence" => Ok(PnpWeights::Confidence),
+            _ => Err(format!("pnp weights {s:?}: expected binary or confidence")),
+        }
+    }
+}
+
 /// Pipeline settings.
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {

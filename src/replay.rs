@@ -19,6 +19,7 @@ use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, Rep
 use crate::eval::records::Record;
 use crate::eval::report::ProtocolSettings;
 use crate::eval::runtime::runtime_table;
+use crate::frontend::config::FrontendConfig;
 use crate::frontend::convert::{
     compressed_to_rgb, frame_outputs, image_to_rgb, labels_from_image, FrameOutputs, GatePolicy,
     InputDetection, OutputSettings,
@@ -100,19 +101,29 @@ impl ReplayOptions {
     }
 }
 
-impl Default for ReplayOptions {
-    fn default() -> Self {
+impl ReplayOptions {
+    /// The front end's settings that the replay itself applies (stamp matching, gate,
+    /// re-estimation cooldown, external masks); the default topics, overlays on, records on.
+    /// The pipeline's settings travel with the [`Pipeline`] given to [`replay`].
+    pub fn from_config(config: &FrontendConfig) -> Self {
         Self {
             topics: Topics::default(),
             outputs: OutputTopics::default(),
-            sync: SyncConfig::default(),
+            sync: config.sync_config(),
             overlays: true,
-            masks: false,
+            masks: config.masks,
             symmetries: Symmetries::default(),
             records: true,
-            gate: GatePolicy::default(),
-            reestimate_cooldown_s: 1.0,
+            gate: config.gate_policy,
+            reestimate_cooldown_s: config.reestimate_cooldown_s,
         }
+    }
+}
+
+impl Default for ReplayOptions {
+    /// [`ReplayOptions::from_config`] of the default [`FrontendConfig`].
+    fn default() -> Self {
+        Self::from_config(&FrontendConfig::default())
     }
 }
 

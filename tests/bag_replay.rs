@@ -81,6 +81,10 @@ fn setup() -> &'static Setup {
 }
 
 fn replay(bag: &Path, out: &Path, report: Option<&Path>) -> Output {
+    replay_with(bag, out, report, &[])
+}
+
+fn replay_with(bag: &Path, out: &Path, report: Option<&Path>, extra: &[&str]) -> Output {
     let s = setup();
     let mut args = vec![
         "replay".to_string(),
@@ -98,6 +102,7 @@ fn replay(bag: &Path, out: &Path, report: Option<&Path>) -> Output {
         args.push("--report".into());
         args.push(r.display().to_string());
     }
+    args.extend(extra.iter().map(|a| a.to_string()));
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     metapose(&refs)
 }
@@ -162,6 +167,61 @@ fn replay_gives_one_result_per_detection_and_the_eval_report() {
         .filter(|m| &*m.topic == "/metapose/overlay/compressed")
         .collect();
     assert_eq!(overlays.len(), inputs.len());
+}
+
+#[test]
+fn the_node_params_file_configures_replay_and_flags_override_it() {
+    let s = setup();
+    let params = s.dir.join("params.yaml");
+    std::fs::write(
+        &params,
+        "metapose:\n  ros__parameters:\n    tau_deg: 10.0\n    overlay: true\n    slop_ms: 2.0\n",
+    )
+    .unwrap();
+    let taus = |extra: &[&str]| {
+        let out = s.dir.join("params-results.mcap");
+        let run = replay_with(&s.bag, &out, None, extra);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        let taus: std::collections::BTreeSet<String> = failures(&out)
+            .iter()
+            .flat_map(|a| a.objects.iter().map(|f| f.tau_deg.to_string()))
+            .collect();
+        taus.into_iter().collect::<Vec<_>>()
+    };
+    let file = params.to_str().unwrap();
+    assert_eq!(taus(&[]), ["5"]);
+    assert_eq!(taus(&["--params-file", file]), ["10"]);
+    assert_eq!(taus(&["--params-file", file, "--tau-deg", "7.5"]), ["7.5"]);
+
+    // A misspelt parameter in the file and an out-of-range flag are errors that name them.
+    std::fs::write(
+        &params,
+        "metapose:\n  ros__parameters:\n    tua_deg: 10.0\n",
+    )
+    .unwrap();
+    let out = s.dir.join("params-bad.mcap");
+    let run = replay_with(&s.bag, &out, None, &["--params-file", file]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("tua_deg") && err.contains("params.yaml"),
+        "{err}"
+    );
+    let run = replay_with(&s.bag, &out, None, &["--slop-ms=-1"]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("--slop-ms") && err.contains("≥ 0"),
+        "{err}"
+    );
+    let run = replay_with(&s.bag, &out, None, &["--threshold", "no_such_object=0.5"]);
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        !run.status.success() && err.contains("no_such_object"),
+        "{err}"
+    );
 }
 
 #[test]

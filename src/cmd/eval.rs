@@ -6,8 +6,9 @@ use std::path::PathBuf;
 use metapose::frontend::dataset::BoxNoise;
 use metapose::frontend::evaluation::{self, EvalConfig};
 use metapose::keypoints::KeypointNetwork;
-use metapose::pipeline::{Pipeline, PipelineConfig, PnpWeights};
-use metapose::pnp::PnpParams;
+use metapose::pipeline::Pipeline;
+
+use super::config::PipelineArgs;
 
 /// Arguments of `metapose eval`.
 #[derive(clap::Args, Debug)]
@@ -30,12 +31,10 @@ pub struct Args {
     /// Seed of the fold assignment and of the box noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Model card of the keypoint network.
-    #[arg(long, default_value = "models/keypoints.yaml")]
-    model: PathBuf,
-    /// onnxruntime intra-op threads.
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
+    /// Network, PnP and the params file (Meta Pose-Full's meshes are the dataset's
+    /// `models/`).
+    #[command(flatten)]
+    pipeline: PipelineArgs,
     /// Centre noise of the simulated 2D detector, fraction of the box size (0 = GT boxes).
     #[arg(long, default_value_t = 0.05)]
     box_centre_noise: f64,
@@ -58,44 +57,18 @@ pub struct Args {
     /// Poses sampled from the conformal sets per detection.
     #[arg(long, default_value_t = 50)]
     conformal_poses: usize,
-    /// Keypoints with confidence above this take part in PnP.
-    #[arg(long, default_value_t = 0.3)]
-    min_confidence: f64,
-    /// PnP RANSAC inlier threshold, px.
-    #[arg(long, default_value_t = 8.0)]
-    reprojection_px: f64,
-    /// Weights of the keypoints in PnP: `binary` (1 each, the paper) or `confidence`.
-    #[arg(long, default_value = "binary", value_parser = ["binary", "confidence"])]
-    pnp_weights: String,
-    /// Also run Meta Pose-Full (render at the pose, network on the render, mask consistency;
-    /// needs a model with a mask output and the dataset's meshes in `<dataset>/models`).
-    #[arg(long)]
-    full: bool,
 }
 
 /// Runs the evaluation.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let network = KeypointNetwork::load(&args.model, args.threads)?;
-    let defaults = PipelineConfig::default();
-    let config = PipelineConfig {
-        min_confidence: args.min_confidence,
-        pnp_weights: if args.pnp_weights == "confidence" {
-            PnpWeights::Confidence
-        } else {
-            PnpWeights::Binary
-        },
-        pnp: PnpParams {
-            reprojection_px: args.reprojection_px,
-            ..defaults.pnp
-        },
-        ..defaults
-    };
-    let mut pipeline = Pipeline::new(network, config);
+    let config = args.pipeline.config([])?;
+    let network = KeypointNetwork::load(&config.model, config.threads)?;
+    let mut pipeline = Pipeline::new(network, config.pipeline_config());
     let eval = EvalConfig {
         dataset: args.dataset,
         split: args.split,
         report: args.report,
-        model: args.model,
+        model: config.model.clone(),
         taus_deg: args.tau,
         folds: args.folds,
         seed: args.seed,
@@ -109,7 +82,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         calibration_split: args.calibration_split,
         conformal_alpha: args.conformal_alpha,
         conformal_poses: args.conformal_poses,
-        full: args.full,
+        full: config.full,
     };
     // One bar per split the pipeline runs on (none for a cache hit).
     let mut bar: Option<(String, indicatif::ProgressBar)> = None;

@@ -6,13 +6,11 @@ use std::path::PathBuf;
 use anyhow::Context;
 use metapose::bop::read_models_info;
 use metapose::eval::report::ProtocolSettings;
-use metapose::frontend::convert::GatePolicy;
 use metapose::frontend::dataset::Symmetries;
-use metapose::keypoints::{KeypointModel, KeypointNetwork};
-use metapose::pipeline::{Pipeline, PipelineConfig};
 use metapose::process_stats::{cpu_seconds, peak_rss_mb};
-use metapose::render_check::RenderChecker;
 use metapose::replay::{replay, ReplayOptions};
+
+use super::config::{Override, PipelineArgs};
 
 /// Arguments of `metapose replay`.
 #[derive(clap::Args, Debug)]
@@ -29,15 +27,20 @@ pub struct Args {
     /// Write report.json / report.md / records.jsonl / plots here (needs ground truth in the bag).
     #[arg(long)]
     report: Option<PathBuf>,
-    /// Model card of the keypoint network.
-    #[arg(long, default_value = "models/keypoints.yaml")]
-    model: PathBuf,
-    /// Folder of the failure detectors (`<object>.yaml`).
-    #[arg(long, default_value = "config/detectors")]
-    detectors: PathBuf,
-    /// τ of the live verdicts, degrees (the node's `tau_deg`; `--tau-deg` works too).
-    #[arg(long, visible_alias = "tau-deg", default_value_t = 5.0)]
-    verdict_tau: f64,
+    /// Network, PnP and the params file.
+    #[command(flatten)]
+    pipeline: PipelineArgs,
+    /// Folder of the failure detectors, `<object>.yaml` (the node's `detectors`; default
+    /// config/detectors).
+    #[arg(long)]
+    detectors: Option<PathBuf>,
+    /// τ of the live verdicts, degrees (the node's `tau_deg`; default 5).
+    #[arg(long, visible_alias = "tau-deg")]
+    verdict_tau: Option<f64>,
+    /// A threshold on one object's failure probability replacing its trained t*, `OBJECT=P`
+    /// (the node's `thresholds.<object>`); repeat for more objects.
+    #[arg(long, value_parser = parse_threshold)]
+    threshold: Vec<(String, f64)>,
     /// Thresholds τ of the report, degrees.
     #[arg(long, default_value = "5,10", value_delimiter = ',')]
     tau: Vec<f64>,
@@ -47,9 +50,6 @@ pub struct Args {
     /// Seed of the report's folds.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// onnxruntime intra-op threads.
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
     /// Input topics.
     #[arg(long, default_value = "/camera/image_raw")]
     image_topic: String,
@@ -65,27 +65,25 @@ pub struct Args {
     /// Ground-truth topic.
     #[arg(long, default_value = "/ground_truth")]
     ground_truth_topic: String,
-    /// Largest stamp difference between an image and its detections, ms.
-    #[arg(long, default_value_t = 5.0)]
-    slop_ms: f64,
+    /// Largest stamp difference between an image and its detections, ms (the node's
+    /// `slop_ms`; default 5).
+    #[arg(long)]
+    slop_ms: Option<f64>,
     /// Do not write overlay images.
     #[arg(long)]
     no_overlays: bool,
     /// Least stamp time between two re-estimation requests for one object, s (the node's
-    /// `reestimate_cooldown_s`).
-    #[arg(long, visible_alias = "reestimate-cooldown-s", default_value_t = 1.0)]
-    reestimate_cooldown: f64,
+    /// `reestimate_cooldown_s`; default 1).
+    #[arg(long, visible_alias = "reestimate-cooldown-s")]
+    reestimate_cooldown: Option<f64>,
     /// Who reaches the accepted topic: accepted_only or allow_no_detector (the node's
-    /// `gate_policy`).
-    #[arg(long, default_value = "accepted_only")]
-    gate_policy: GatePolicy,
-    /// Run Meta Pose-Full (the node's `full`): render at the pose, network on the render, mask
-    /// consistency; point `--detectors` at detectors trained with `--method metapose-full`.
+    /// `gate_policy`; default accepted_only).
     #[arg(long)]
-    full: bool,
-    /// Folder of the objects' meshes `obj_<id:06>.ply` (the node's `meshes`).
-    #[arg(long, default_value = "models")]
-    meshes: PathBuf,
+    gate_policy: Option<String>,
+    /// Folder of the objects' meshes `obj_<id:06>.ply` for `--full` (the node's `meshes`;
+    /// default models).
+    #[arg(long)]
+    meshes: Option<PathBuf>,
     /// Read an external segmenter's label images from --masks-topic for `--full` (the node's
     /// `masks`).
     #[arg(long)]
@@ -95,28 +93,43 @@ pub struct Args {
     masks_topic: String,
 }
 
+fn parse_threshold(s: &str) -> Result<(String, f64), String> {
+    let (object, p) = s
+        .split_once('=')
+        .filter(|(o, _)| !o.is_empty())
+        .ok_or_else(|| format!("{s:?} is not OBJECT=P"))?;
+    let p = p.parse().map_err(|e| format!("{s:?}: {e}"))?;
+    Ok((object.to_string(), p))
+}
+
 /// Runs the replay.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let network = KeypointNetwork::load(&args.model, args.threads)?;
-    let card = network.card().clone();
-    let mut pipeline = Pipeline::new(
-        network,
-        PipelineConfig {
-            tau_deg: args.verdict_tau,
-            ..Default::default()
-        },
-    );
-    if args.full {
-        let checker = RenderChecker::new(&args.meshes, &card)
-            .context("--full needs a renderer (launch-free-scripts/env-render.sh)")?;
-        pipeline.enable_full(checker)?;
-    }
-    if args.detectors.is_dir() {
-        let n = pipeline.load_detectors(&args.detectors)?;
-        tracing::info!(detectors = n, dir = %args.detectors.display(), "failure detectors loaded");
-    } else {
-        tracing::warn!(dir = %args.detectors.display(), "no detectors: every object is unscored (no_detector)");
-    }
+    let thresholds = args.threshold.iter().map(|(object, p)| {
+        Some(Override {
+            name: format!("thresholds.{object}"),
+            flag: "--threshold",
+            value: (*p).into(),
+        })
+    });
+    let config = args.pipeline.config(
+        [
+            Override::path("detectors", "--detectors", &args.detectors),
+            Override::of("tau_deg", "--verdict-tau", args.verdict_tau),
+            Override::of("slop_ms", "--slop-ms", args.slop_ms),
+            Override::of(
+                "reestimate_cooldown_s",
+                "--reestimate-cooldown",
+                args.reestimate_cooldown,
+            ),
+            Override::of("gate_policy", "--gate-policy", args.gate_policy.clone()),
+            Override::path("meshes", "--meshes", &args.meshes),
+            Override::of("masks", "--masks", args.masks.then_some(true)),
+        ]
+        .into_iter()
+        .chain(thresholds),
+    )?;
+    let mut pipeline = config.load_pipeline()?;
+    let card = pipeline.network().card().clone();
     let info = match &args.dataset {
         Some(d) => d.join("models/models_info.json"),
         None => PathBuf::from("models/models_info.json"),
@@ -131,10 +144,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         overlays: !args.no_overlays,
         symmetries,
         records: args.report.is_some(),
-        gate: args.gate_policy,
-        reestimate_cooldown_s: args.reestimate_cooldown,
-        masks: args.masks,
-        ..Default::default()
+        ..ReplayOptions::from_config(&config)
     };
     options.topics.masks = args.masks_topic.clone();
     options.topics.image = args.image_topic.clone();
@@ -142,7 +152,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     options.topics.camera_info = args.camera_info_topic.clone();
     options.topics.detections = args.detections_topic.clone();
     options.topics.ground_truth = args.ground_truth_topic.clone();
-    options.sync.slop_ns = (args.slop_ms * 1e6).round() as u64;
     let total = std::fs::metadata(&args.bag)
         .with_context(|| format!("input bag {}", args.bag.display()))?
         .len();

@@ -3,12 +3,15 @@
 //! outputs (ROS messages, overlays, evaluation records). Only the transport differs between
 //! the node and the replay; this module is everything else.
 //!
+//! - [`config`]: the settings of all three, by the node's parameter names, with their defaults,
 //! - [`convert`]: ROS messages ↔ pipeline types (metres ↔ millimetres, quaternions, boxes),
 //! - [`frame`]: a matched frame → pipeline work → results and outputs,
 //! - [`cooldown`]: per-object cooldown of re-estimation requests,
 //! - [`dataset`]: the pipeline over a BOP split, one evaluation record per ground-truth object,
 //! - [`evaluation`]: `metapose eval` (records cached, conformal calibration, protocol, report).
 
+#[cfg(feature = "onnx")]
+pub mod config;
 #[cfg(feature = "onnx")]
 pub mod convert;
 pub mod cooldown;

@@ -24,16 +24,14 @@ use std::time::{Duration, SystemTime};
 
 use futures::stream::{select_all, StreamExt};
 
-use crate::detector::DetectorError;
-use crate::frontend::convert::OutputSettings;
+use crate::frontend::config::LoadError;
 use crate::frontend::cooldown::Cooldown;
-use crate::keypoints::{KeypointNetwork, NetworkError};
 use crate::live::dds::{self, resolve_name, DdsError, DdsOptions};
-use crate::pipeline::{Pipeline, PipelineConfig};
+use crate::pipeline::Pipeline;
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::vision_msgs::Detection2DArray;
-use crate::sync::{FrameSync, MaskPairing, SyncConfig};
+use crate::sync::{FrameSync, MaskPairing};
 use intake::{Input, InputStream, Intake};
 use mailbox::Mailbox;
 use params::{ImageTransport, NodeParams, RosArgs};
@@ -144,21 +142,9 @@ fn now_time() -> Time {
 /// Why the node could not start (bad input while running is never an error).
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
-    /// The model or onnxruntime could not be loaded, or the model has no mask head for `full`.
+    /// The pipeline could not be loaded (model, onnxruntime, detectors, thresholds, renderer).
     #[error(transparent)]
-    Network(#[from] NetworkError),
-    /// A detector file could not be read.
-    #[error(transparent)]
-    Detector(#[from] DetectorError),
-    /// `thresholds.<object>` names an object the model card does not have.
-    #[error("parameter thresholds.{object}: the model card has no such object")]
-    UnknownThresholdObject {
-        /// The object named.
-        object: String,
-    },
-    /// Meta Pose-Full's renderer could not be set up.
-    #[error("parameter full: {0} (a renderer needs a GPU or lavapipe: launch-free-scripts/env-render.sh)")]
-    Renderer(String),
+    Load(#[from] LoadError),
     /// The async runtime could not be built.
     #[error("tokio runtime: {0}")]
     Runtime(#[source] std::io::Error),
@@ -170,62 +156,12 @@ pub enum NodeError {
     Spinner(String),
 }
 
-/// Loads the pipeline the parameters name.
-///
-/// # Errors
-/// A missing model or onnxruntime, or a detector file that cannot be read.
-pub fn load_pipeline(p: &NodeParams) -> Result<Pipeline, NodeError> {
-    let network = KeypointNetwork::load(&p.model, p.threads)?;
-    let mut pipeline = Pipeline::new(
-        network,
-        PipelineConfig {
-            tau_deg: p.tau_deg,
-            thresholds: p.thresholds.clone().into_iter().collect(),
-            ..Default::default()
-        },
-    );
-    for object in p.thresholds.keys() {
-        if pipeline
-            .network()
-            .card()
-            .objects
-            .iter()
-            .all(|o| &o.name != object)
-        {
-            return Err(NodeError::UnknownThresholdObject {
-                object: object.clone(),
-            });
-        }
-    }
-    if p.full {
-        let checker = render_checker(p, pipeline.network().card())?;
-        pipeline.enable_full(checker)?;
-        tracing::info!(meshes = %p.meshes.display(), "Meta Pose-Full: render and mask consistency on");
-    }
-    if p.detectors.is_dir() {
-        let n = pipeline.load_detectors(&p.detectors)?;
-        tracing::info!(detectors = n, dir = %p.detectors.display(), "failure detectors loaded");
-    } else {
-        tracing::warn!(dir = %p.detectors.display(), "no detectors: every object is unscored (no_detector)");
-    }
-    Ok(pipeline)
-}
-
-/// The renderer with the card's meshes from the `meshes` parameter.
-fn render_checker(
-    p: &NodeParams,
-    card: &crate::keypoints::ModelCard,
-) -> Result<crate::render_check::RenderChecker, NodeError> {
-    crate::render_check::RenderChecker::new(&p.meshes, card)
-        .map_err(|e| NodeError::Renderer(e.to_string()))
-}
-
 /// Runs the node until SIGINT or SIGTERM; returns what it did.
 ///
 /// # Errors
 /// The pipeline cannot be loaded or DDS cannot be set up. Bad input is never an error.
 pub fn run(setup: NodeSetup) -> Result<NodeSummary, NodeError> {
-    let pipeline = load_pipeline(&setup.params)?;
+    let pipeline = setup.params.frontend.load_pipeline()?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
@@ -279,7 +215,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         &setup.topic("detections"),
         input_qos.clone(),
     )?;
-    let mask_sub = if p.masks {
+    let mask_sub = if p.frontend.masks {
         Some(dds::subscription::<Image>(
             &mut node,
             &setup.topic("masks"),
@@ -349,20 +285,18 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
 
     let mailbox = Arc::new(Mailbox::new(256));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::channel::<Done>(16);
-    let settings = OutputSettings {
-        tau_deg: p.tau_deg,
-        gate: p.gate_policy,
-    };
-    let worker = spawn_worker(pipeline, mailbox.clone(), done_tx, settings, p.overlay);
+    let f = &p.frontend;
+    let worker = spawn_worker(
+        pipeline,
+        mailbox.clone(),
+        done_tx,
+        f.output_settings(),
+        p.overlay,
+    );
+    let sync = f.sync_config();
     let mut intake = Intake {
-        sync: FrameSync::new(SyncConfig {
-            slop_ns: (p.slop_ms * 1e6).round() as u64,
-            max_info_age_ns: (p.max_camera_info_age_ms * 1e6).round() as u64,
-            queue: p.sync_queue,
-        }),
-        masks: p
-            .masks
-            .then(|| MaskPairing::new((p.slop_ms * 1e6).round() as u64, p.sync_queue)),
+        masks: f.masks.then(|| MaskPairing::new(sync.slop_ns, sync.queue)),
+        sync: FrameSync::new(sync),
         mailbox: mailbox.clone(),
         received_at: BTreeMap::new(),
         stats: Stats::new(),
@@ -378,7 +312,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         },
         camera_info = %setup.topic("camera_info"),
         detections = %setup.topic("detections"),
-        masks = %if p.masks { setup.topic("masks") } else { "off".into() },
+        masks = %if f.masks { setup.topic("masks") } else { "off".into() },
         outputs = %setup.topic("~/pose_failures"),
         "metapose node running"
     );
@@ -386,7 +320,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     tokio::pin!(shutdown);
     let mut publishing = Publishing {
         out,
-        cooldown: Cooldown::new(p.reestimate_cooldown_s),
+        cooldown: Cooldown::new(f.reestimate_cooldown_s),
         latencies: Vec::new(),
         network: Vec::new(),
     };
