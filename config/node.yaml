@@ -21,6 +21,12 @@ metapose:
     # Who reaches ~/accepted: accepted_only (a detector accepted the pose) or
     # allow_no_detector (also objects with a pose but no trained detector).
     gate_policy: accepted_only
+    # Risk gate: gate_risk > 0 (e.g. 0.02) replaces each object's threshold by the largest
+    # whose failure rate among accepted poses stays at or below gate_risk with probability
+    # gate_confidence on the detectors' calibration poses (train-detectors --calibration);
+    # an object that cannot be certified accepts nothing. 0 = off.
+    gate_risk: 0.0
+    gate_confidence: 0.95
     # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
     image_transport: raw
     # Frame matching: image ↔ detections within slop_ms; camera info within max age.

@@ -2,13 +2,14 @@
 //! frame → crops → keypoint network (one batched run) → PnP → features → detector →
 //! exactly one [`ObjectResult`] per input detection, scored or carrying the reason it was not.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::time::Instant;
 
 use nalgebra::{Point2, Vector3};
 
 use crate::camera::Camera;
+use crate::detector::risk::{GateChoice, RiskTarget};
 use crate::detector::{DetectorError, DetectorFile};
 #[cfg(feature = "render")]
 use crate::features::extend_with_render_check;
@@ -274,6 +275,17 @@ impl std::str::FromStr for PnpWeights {
     }
 }
 
+/// What the risk gate decided for one object ([`Pipeline::apply_risk_gate`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum GateDecision {
+    /// The object's calibration gave this choice (threshold 0 when nothing is certified).
+    Gated(GateChoice),
+    /// The detector has no calibration data: the object accepts nothing.
+    NoCalibration,
+    /// An explicit `thresholds.<object>` stays in force.
+    Explicit,
+}
+
 /// Pipeline settings.
 #[derive(Debug, Clone)]
 pub struct PipelineConfig {
@@ -402,8 +414,41 @@ impl Pipeline {
         self.detectors.insert(file.object.clone(), file);
     }
 
+    /// Puts the risk gate in force: each loaded object's threshold at the pipeline's τ becomes
+    /// the one its detector's calibration certifies for `target` ([`crate::detector::risk`]),
+    /// or 0 (every pose rejected) when nothing is certified or the detector has no
+    /// calibration. An object with an explicit `thresholds` entry keeps it. Returns what was
+    /// decided per object.
+    pub fn apply_risk_gate(&mut self, target: RiskTarget) -> BTreeMap<String, GateDecision> {
+        let mut out = BTreeMap::new();
+        for (object, file) in &self.detectors {
+            if self.config.thresholds.contains_key(object) {
+                out.insert(object.clone(), GateDecision::Explicit);
+                continue;
+            }
+            let Some(det) = file
+                .detectors
+                .iter()
+                .find(|d| d.tau_deg == self.config.tau_deg)
+            else {
+                continue;
+            };
+            let decision = match &det.calibration {
+                Some(c) => GateDecision::Gated(c.gate(target)),
+                None => GateDecision::NoCalibration,
+            };
+            let threshold = match &decision {
+                GateDecision::Gated(c) => c.threshold.unwrap_or(0.0),
+                _ => 0.0,
+            };
+            self.config.thresholds.insert(object.clone(), threshold);
+            out.insert(object.clone(), decision);
+        }
+        out
+    }
+
     /// A SHA-256 digest of each loaded detector, by object name (empty without detectors).
-    pub fn detector_digests(&self) -> std::collections::BTreeMap<String, String> {
+    pub fn detector_digests(&self) -> BTreeMap<String, String> {
         self.detectors
             .iter()
             .map(|(name, d)| {
@@ -617,7 +662,7 @@ impl Pipeline {
 mod tests {
     use super::*;
     use crate::camera::{Intrinsics, PlumbBob};
-    use crate::detector::{Detector, TrainingInfo};
+    use crate::detector::{Calibration, Detector, TrainingInfo};
     use crate::geometry::{axis_angle, rotation_error_deg, translation_error_mm};
     use crate::keypoints::card::{CropSpec, InputSpec, OutputSpec};
     use crate::keypoints::{CardObject, KeypointPrediction, ModelCard};
@@ -831,6 +876,7 @@ mod tests {
                     samples: 0,
                     failures: 0,
                 },
+                calibration: None,
             }],
         }
     }
@@ -863,6 +909,53 @@ mod tests {
         let mut pipeline = Pipeline::new(net, config);
         pipeline.insert_detectors(hand_detector());
         let r = &run(&mut pipeline, &cam, &[cube(BOX)])[0];
+        assert_eq!((r.threshold, r.failed), (Some(0.6), Some(false)));
+    }
+
+    #[test]
+    fn the_risk_gate_puts_the_certified_threshold_in_force() {
+        let cam = camera();
+        let target = RiskTarget {
+            risk: 0.1,
+            confidence: 0.9,
+        };
+        let gated = |calibration: Option<Calibration>, config: PipelineConfig| {
+            let mut net = placed(cam);
+            net.offsets_px = vec![(2, [30.0, 40.0])];
+            let mut pipeline = Pipeline::new(net, config);
+            let mut file = hand_detector();
+            file.detectors[0].calibration = calibration;
+            pipeline.insert_detectors(file);
+            let decision = pipeline.apply_risk_gate(target).remove("cube").unwrap();
+            (decision, run(&mut pipeline, &cam, &[cube(BOX)]).remove(0))
+        };
+        // Calibration as in detector::risk's hand-made case: λ = 0.305 certified; this pose's
+        // p = 0.5 is then rejected.
+        let p: Vec<f64> = (1..=40).map(|i| f64::from(i) / 100.0).collect();
+        let failed: Vec<bool> = (1..=40).map(|i| i > 30).collect();
+        let cal = Calibration::new("by hand", &p, &failed);
+        let (decision, r) = gated(Some(cal.clone()), PipelineConfig::default());
+        assert!(
+            matches!(decision, GateDecision::Gated(ref c) if c.accepted == 30),
+            "{decision:?}"
+        );
+        assert_eq!((r.threshold, r.failed), (Some(0.305), Some(true)));
+        // No calibration: the object accepts nothing.
+        let (decision, r) = gated(None, PipelineConfig::default());
+        assert_eq!(decision, GateDecision::NoCalibration);
+        assert_eq!((r.threshold, r.failed), (Some(0.0), Some(true)));
+        // Too little calibration for the target: nothing certified, nothing accepted.
+        let few = Calibration::new("by hand", &p[..20], &failed[..20]);
+        let (decision, r) = gated(Some(few), PipelineConfig::default());
+        assert!(matches!(decision, GateDecision::Gated(ref c) if c.threshold.is_none()));
+        assert_eq!(r.failed, Some(true));
+        // An explicit threshold stays in force.
+        let config = PipelineConfig {
+            thresholds: HashMap::from([("cube".to_string(), 0.6)]),
+            ..Default::default()
+        };
+        let (decision, r) = gated(Some(cal), config);
+        assert_eq!(decision, GateDecision::Explicit);
         assert_eq!((r.threshold, r.failed), (Some(0.6), Some(false)));
     }
 

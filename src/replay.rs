@@ -189,8 +189,8 @@ impl ReplayOutput {
             &model_keypoints(&card.objects),
             settings,
             ReportExtras {
-                conformal: None,
                 runtime,
+                ..Default::default()
             },
         )?;
         Ok(Some(md))

@@ -157,6 +157,32 @@ fn eval_scores_every_detection_and_caches_records() {
             "{c}"
         );
     }
+    // The risk gate, assessed on the val split: per τ the four targets for `all`, with the
+    // fields of the contract, and an achieved risk only where something was accepted.
+    if !posed.is_empty() {
+        let gate = rep["risk_gate"].as_array().expect("a risk_gate list");
+        let all: Vec<f64> = gate
+            .iter()
+            .filter(|g| g["object"] == "all" && g["tau_deg"] == 5.0)
+            .map(|g| g["target"].as_f64().unwrap())
+            .collect();
+        assert_eq!(all, [0.01, 0.02, 0.05, 0.1]);
+        for g in gate {
+            for key in [
+                "object",
+                "target",
+                "confidence",
+                "achieved",
+                "coverage",
+                "accepted",
+                "calibration_n",
+            ] {
+                assert!(g.get(key).is_some(), "{key} missing in {g}");
+            }
+            assert_eq!(g["confidence"], 0.95);
+            assert_eq!(g["achieved"].is_null(), g["accepted"] == 0, "{g}");
+        }
+    }
     // Runtime per image for every method the records have timings of.
     if !posed.is_empty() {
         let rt: Vec<&str> = rep["runtime"]["methods"]

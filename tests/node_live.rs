@@ -2,7 +2,8 @@
 //! play` publishes a bag, `metapose node` answers, `metapose bag record` captures its outputs.
 //!
 //! - The demo bag played into the node gives, frame for frame, the same outputs as `metapose
-//!   replay` of the same bag (the shipped network and detectors).
+//!   replay` of the same bag (the shipped network and detectors), also with Meta Pose-Full,
+//!   a segmenter's masks and the risk gate.
 //! - A bag of bad inputs (wrong encoding, short data, K all zeros or NaN, late camera info,
 //!   unknown classes, boxes off the image or NaN, undecodable payloads, a burst faster than the
 //!   network): every reason is counted, the node stays up, the next good frame is scored.
@@ -15,6 +16,8 @@ use std::time::Duration;
 
 use common::live::{domain, last_json, messages, replay_demo, Proc};
 use metapose::bag::{BagOptions, BagReader, BagWriter};
+use metapose::detector::risk::RiskTarget;
+use metapose::detector::DetectorFile;
 use metapose::ros::msgs::builtin_interfaces::Time;
 use metapose::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
@@ -122,6 +125,61 @@ fn by_stamp<T>(items: Vec<T>, header: impl Fn(&T) -> &Header) -> BTreeMap<u64, V
 #[test]
 fn node_fed_by_bag_play_answers_like_replay() {
     node_answers_like_replay("node-e2e", &[], &[], "0.5");
+}
+
+/// With the risk gate on, node and replay agree, and every scored object's threshold is the one
+/// its shipped detector's calibration certifies (0 where nothing is certified).
+#[test]
+fn node_with_the_risk_gate_answers_like_replay_with_it() {
+    let live = node_answers_like_replay(
+        "node-gate",
+        &[
+            "-p",
+            "gate_risk:=0.1",
+            "-p",
+            "gate_confidence:=0.9",
+            "-p",
+            "tau_deg:=10.0",
+        ],
+        &[
+            "--gate-risk",
+            "0.1",
+            "--gate-confidence",
+            "0.9",
+            "--tau-deg",
+            "10",
+        ],
+        "0.5",
+    );
+    let target = RiskTarget {
+        risk: 0.1,
+        confidence: 0.9,
+    };
+    let mut checked = 0;
+    for arrays in live.values() {
+        for f in arrays.iter().flat_map(|a| &a.objects) {
+            if f.status != "ok" {
+                continue;
+            }
+            let file = DetectorFile::load(
+                &common::repo().join(format!("config/detectors/{}.yaml", f.class_id)),
+            )
+            .unwrap();
+            let det = file.detectors.iter().find(|d| d.tau_deg == 10.0).unwrap();
+            let gate = det
+                .calibration
+                .as_ref()
+                .expect("shipped detectors are calibrated");
+            assert_eq!(
+                f.threshold,
+                gate.gate(target).threshold.unwrap_or(0.0),
+                "{}",
+                f.class_id
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 100, "{checked} scored objects");
 }
 
 /// Meta Pose-Full (render + network on the render + masks) in the node gives what
@@ -233,7 +291,14 @@ fn node_with_segmenter_masks_answers_like_replay() {
     }
 }
 
-fn node_answers_like_replay(name: &str, node_params: &[&str], replay_args: &[&str], rate: &str) {
+/// Plays the demo bag into the node and replays it with the same settings; asserts that the
+/// outputs agree frame for frame and returns the node's `~/pose_failures` by stamp.
+fn node_answers_like_replay(
+    name: &str,
+    node_params: &[&str],
+    replay_args: &[&str],
+    rate: &str,
+) -> BTreeMap<u64, Vec<PoseFailureArray>> {
     let dir = tmp(name);
     let demo = common::repo().join("bags/demo.mcap");
     let mut params = vec!["-p", "image_transport:=compressed"];
@@ -287,12 +352,12 @@ fn node_answers_like_replay(name: &str, node_params: &[&str], replay_args: &[&st
             "{t} differs between node and replay"
         );
     }
-    let live: Vec<_> = messages::<ReestimationRequest>(&recorded, &topic("reestimate"));
-    let offline: Vec<_> = messages::<ReestimationRequest>(&replayed, &topic("reestimate"));
-    assert!(!live.is_empty());
+    let live_requests: Vec<_> = messages::<ReestimationRequest>(&recorded, &topic("reestimate"));
+    let offline_requests: Vec<_> = messages::<ReestimationRequest>(&replayed, &topic("reestimate"));
+    assert!(!live_requests.is_empty());
     assert_eq!(
-        format!("{live:?}"),
-        format!("{offline:?}"),
+        format!("{live_requests:?}"),
+        format!("{offline_requests:?}"),
         "reestimate differs"
     );
     let diagnostics = messages::<metapose::ros::msgs::diagnostic_msgs::DiagnosticArray>(
@@ -312,6 +377,7 @@ fn node_answers_like_replay(name: &str, node_params: &[&str], replay_args: &[&st
                 .iter()
                 .any(|kv| kv.key == "latency_p50_ms"))
     );
+    live
 }
 
 /// The first frame of the demo bag: its JPEG, camera info and detections.

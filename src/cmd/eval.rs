@@ -8,7 +8,7 @@ use metapose::frontend::evaluation::{self, EvalConfig};
 use metapose::keypoints::KeypointNetwork;
 use metapose::pipeline::Pipeline;
 
-use super::config::PipelineArgs;
+use super::config::{Override, PipelineArgs};
 
 /// Arguments of `metapose eval`.
 #[derive(clap::Args, Debug)]
@@ -31,6 +31,13 @@ pub struct Args {
     /// Seed of the fold assignment and of the box noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Confidence of the risk gate assessed on the calibration split (the node's
+    /// `gate_confidence`; default 0.95).
+    #[arg(long)]
+    gate_confidence: Option<f64>,
+    /// Leave the risk gate out of the report.
+    #[arg(long)]
+    no_risk_gate: bool,
     /// Network, PnP and the params file (Meta Pose-Full's meshes are the dataset's
     /// `models/`).
     #[command(flatten)]
@@ -61,7 +68,11 @@ pub struct Args {
 
 /// Runs the evaluation.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let config = args.pipeline.config([])?;
+    let config = args.pipeline.config([Override::of(
+        "gate_confidence",
+        "--gate-confidence",
+        args.gate_confidence,
+    )])?;
     let network = KeypointNetwork::load(&config.model, config.threads)?;
     let mut pipeline = Pipeline::new(network, config.pipeline_config());
     let eval = EvalConfig {
@@ -83,6 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         conformal_alpha: args.conformal_alpha,
         conformal_poses: args.conformal_poses,
         full: config.full,
+        risk_gate: (!args.no_risk_gate).then_some(config.gate_confidence),
     };
     // One bar per split the pipeline runs on (none for a cache hit).
     let mut bar: Option<(String, indicatif::ProgressBar)> = None;

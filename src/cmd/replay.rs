@@ -80,6 +80,14 @@ pub struct Args {
     /// `gate_policy`; default accepted_only).
     #[arg(long)]
     gate_policy: Option<String>,
+    /// The risk gate: largest failure rate among accepted poses (the node's `gate_risk`;
+    /// default 0 = off).
+    #[arg(long)]
+    gate_risk: Option<f64>,
+    /// Probability with which the risk gate's bound holds (the node's `gate_confidence`;
+    /// default 0.95).
+    #[arg(long)]
+    gate_confidence: Option<f64>,
     /// Folder of the objects' meshes `obj_<id:06>.ply` for `--full` (the node's `meshes`;
     /// default models).
     #[arg(long)]
@@ -122,6 +130,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 args.reestimate_cooldown,
             ),
             Override::of("gate_policy", "--gate-policy", args.gate_policy.clone()),
+            Override::of("gate_risk", "--gate-risk", args.gate_risk),
+            Override::of("gate_confidence", "--gate-confidence", args.gate_confidence),
             Override::path("meshes", "--meshes", &args.meshes),
             Override::of("masks", "--masks", args.masks.then_some(true)),
         ]

@@ -2,14 +2,14 @@
 //! on the records of an evaluation (`records.jsonl` of `metapose eval`) and writes
 //! `<out>/<object>.yaml`, the files the node and the replay load.
 
-use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::detector::{Detector, DetectorFile, TrainingInfo};
-use metapose::eval::records::read_records;
+use metapose::eval::records::{read_records, Record};
 use metapose::eval::report::Method;
 use metapose::keypoints::ModelCard;
+use nalgebra::Vector3;
 
 /// Arguments of `metapose train-detectors`.
 #[derive(clap::Args, Debug)]
@@ -29,6 +29,11 @@ pub struct Args {
     /// Label with the symmetry-aware rotation error.
     #[arg(long)]
     symmetry_aware: bool,
+    /// `records.jsonl` of a split that is neither the training records' nor a test split
+    /// (`metapose eval --split calib …`): each detector keeps its probabilities on these poses,
+    /// from which the risk gate (`gate_risk`) picks its threshold.
+    #[arg(long)]
+    calibration: Option<PathBuf>,
     /// Features the detectors read: `metapose` (render-free, the default) or `metapose-full`
     /// (render and mask consistency too: the records must come from `metapose eval --full`;
     /// the node loads these with `full: true`).
@@ -47,29 +52,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let card = ModelCard::load(&args.model)?;
     let records = read_records(&args.records)?;
+    let calibration = match &args.calibration {
+        Some(path) => read_records(path)?,
+        None => Vec::new(),
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut by_object: BTreeMap<u32, Vec<&metapose::eval::records::Record>> = BTreeMap::new();
-    for r in records.iter().filter(|r| r.has_pose()) {
-        by_object.entry(r.obj_id).or_default().push(r);
-    }
     for obj in &card.objects {
-        let Some(recs) = by_object.get(&obj.id) else {
+        let model = obj.keypoints();
+        let rows = labelled_rows(&records, obj.id, method, &model, args.symmetry_aware);
+        if rows.is_empty() {
             tracing::warn!(object = obj.name, "no scored records: no detector written");
             continue;
-        };
-        let model = obj.keypoints();
-        let rows: Vec<(Vec<f64>, f64)> = recs
-            .iter()
-            .filter_map(|r| {
-                let err = if args.symmetry_aware {
-                    r.rot_err_sym_deg
-                } else {
-                    r.rot_err_deg
-                }?;
-                Some((method.row(r, &model)?, err))
-            })
-            .collect();
+        }
+        let held_out = labelled_rows(&calibration, obj.id, method, &model, args.symmetry_aware);
         let mut file = DetectorFile {
             object: obj.name.clone(),
             detectors: Vec::new(),
@@ -89,7 +85,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 failures: y.iter().filter(|&&l| l).count(),
             };
             match Detector::train(&obj.name, tau, method.columns(model.len()), &x, &y, info) {
-                Ok(d) => file.detectors.push(d),
+                Ok(mut d) => {
+                    if let Some(path) = &args.calibration {
+                        let x: Vec<Vec<f64>> = held_out.iter().map(|(f, _)| f.clone()).collect();
+                        let y: Vec<bool> = held_out.iter().map(|(_, e)| *e > tau).collect();
+                        d.calibrate(&path.display().to_string(), &x, &y);
+                    }
+                    file.detectors.push(d)
+                }
                 Err(e) => {
                     tracing::warn!(object = obj.name, tau, error = %e, "detector not trained")
                 }
@@ -98,12 +101,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let path = args.out.join(format!("{}.yaml", obj.name));
         file.save(&path)?;
         println!(
-            "{}: {} samples, τ = {:?} → {}",
+            "{}: {} samples, {} calibration, τ = {:?} → {}",
             obj.name,
             rows.len(),
+            held_out.len(),
             args.tau,
             path.display()
         );
     }
     Ok(())
+}
+
+/// The feature rows of one object's posed records, with the rotation error each is labelled
+/// by (degrees; symmetry-aware when asked).
+fn labelled_rows(
+    records: &[Record],
+    obj_id: u32,
+    method: Method,
+    model: &[Vector3<f64>],
+    symmetry_aware: bool,
+) -> Vec<(Vec<f64>, f64)> {
+    records
+        .iter()
+        .filter(|r| r.obj_id == obj_id && r.has_pose())
+        .filter_map(|r| {
+            let err = if symmetry_aware {
+                r.rot_err_sym_deg
+            } else {
+                r.rot_err_deg
+            }?;
+            Some((method.row(r, model)?, err))
+        })
+        .collect()
 }

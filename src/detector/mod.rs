@@ -7,6 +7,7 @@
 //! was not trained on.
 
 pub mod logistic;
+pub mod risk;
 
 use std::path::Path;
 
@@ -97,6 +98,46 @@ pub struct Detector {
     pub c: f64,
     /// What it was trained on.
     pub trained_on: TrainingInfo,
+    /// Its probabilities on held-out calibration poses, for the risk gate ([`risk`]); absent
+    /// when it was trained without calibration data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Calibration>,
+}
+
+/// A detector's failure probabilities on poses it was neither trained nor tested on, with
+/// their labels, in ascending order of probability: what the risk gate picks a threshold from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    /// Where the poses came from (a records file, a split).
+    pub source: String,
+    /// Failure probability of each pose, ascending.
+    pub p_fail: Vec<f64>,
+    /// Whether each pose failed (rotation error above τ).
+    pub failed: Vec<bool>,
+}
+
+impl Calibration {
+    /// The probabilities and labels, sorted by probability (rows the detector cannot score
+    /// are left out).
+    pub fn new(source: &str, p_fail: &[f64], failed: &[bool]) -> Self {
+        let mut pairs: Vec<(f64, bool)> = p_fail
+            .iter()
+            .zip(failed)
+            .filter(|(p, _)| p.is_finite())
+            .map(|(&p, &f)| (p, f))
+            .collect();
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        Self {
+            source: source.to_string(),
+            p_fail: pairs.iter().map(|p| p.0).collect(),
+            failed: pairs.iter().map(|p| p.1).collect(),
+        }
+    }
+
+    /// The risk gate's threshold on these poses.
+    pub fn gate(&self, target: risk::RiskTarget) -> risk::GateChoice {
+        risk::choose_threshold(&self.p_fail, &self.failed, target)
+    }
 }
 
 /// The threshold maximising accuracy + F1 over the given samples (failure iff p ≥ t), with the
@@ -265,7 +306,18 @@ impl Detector {
             threshold,
             c,
             trained_on,
+            calibration: None,
         })
+    }
+
+    /// Scores held-out calibration rows and keeps the probabilities with their labels
+    /// ([`Detector::calibration`]); a row the detector cannot score is left out.
+    pub fn calibrate(&mut self, source: &str, rows: &[Vec<f64>], failed: &[bool]) {
+        let p: Vec<f64> = rows
+            .iter()
+            .map(|r| self.probability(r).unwrap_or(f64::NAN))
+            .collect();
+        self.calibration = Some(Calibration::new(source, &p, failed));
     }
 
     /// Failure probability of one feature row (columns as [`Detector::feature_names`]).

@@ -15,6 +15,7 @@ use super::conformal::{conformal_markdown, ConformalSummary};
 use super::plots::{plots_markdown, write_plots};
 use super::records::{write_records, Record};
 use super::report::{evaluate, markdown, ProtocolSettings, Report};
+use super::risk_gate::risk_gate_markdown;
 use super::runtime::{runtime_markdown, RuntimeTable};
 
 /// A report folder could not be written.
@@ -65,6 +66,9 @@ pub struct ReportExtras {
     pub conformal: Option<ConformalSummary>,
     /// Per-image runtime of each method, measured in one run.
     pub runtime: Option<RuntimeTable>,
+    /// Records of a calibration split apart from the evaluated one, and the confidence of the
+    /// risk gate assessed on them (`Report::risk_gate`).
+    pub risk_gate: Option<(Vec<Record>, f64)>,
 }
 
 /// Runs the protocol on `records` (folds and predictions are written into them) and writes the
@@ -83,7 +87,19 @@ pub fn write_report_folder(
     let io = |path: PathBuf| move |source| FolderError::Io { path, source };
     std::fs::create_dir_all(dir).map_err(io(dir.to_path_buf()))?;
     let timing = median_timings(records);
-    let mut report = evaluate(dataset, records, model_keypoints, settings, timing);
+    let (calibration, confidence) = match &extras.risk_gate {
+        Some((records, confidence)) => (Some(records.as_slice()), *confidence),
+        None => (None, 0.95),
+    };
+    let mut report = evaluate(
+        dataset,
+        records,
+        model_keypoints,
+        settings,
+        timing,
+        calibration,
+        confidence,
+    );
     report.conformal = extras.conformal;
     report.runtime = extras.runtime;
     report.visibility = settings
@@ -110,6 +126,7 @@ pub fn write_report_folder(
         md.push_str(&conformal_markdown(c));
         md.push('\n');
     }
+    md.push_str(&risk_gate_markdown(&report.risk_gate));
     if let Some(t) = &report.runtime {
         md.push_str(&runtime_markdown(t));
         md.push('\n');

@@ -10,4 +10,5 @@ pub mod plots;
 pub mod protocol;
 pub mod records;
 pub mod report;
+pub mod risk_gate;
 pub mod runtime;

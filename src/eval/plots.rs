@@ -41,6 +41,7 @@ use super::analysis::{
 };
 use super::records::Record;
 use super::report::Report;
+use super::risk_gate::RiskGateRow;
 use crate::metrics::{auprc, auroc, ece};
 
 /// Size of a single-chart plot (ROC, PR, sample efficiency, visibility), px (width, height).
@@ -306,6 +307,19 @@ pub fn write_plots(
             written.push(path);
             let path = dir.join(format!("pr_tau{tau}.png"));
             render(&path, CHART_SIZE_PX, |root| draw_pr(root, tau, &pools))?;
+            written.push(path);
+        }
+        let gate: Vec<&RiskGateRow> = report
+            .risk_gate
+            .iter()
+            .filter(|r| r.tau_deg == tau && r.object == "all")
+            .collect();
+        let metapose = pooled(records, "metapose", tau);
+        if !gate.is_empty() && !metapose.labels.is_empty() {
+            let path = dir.join(format!("risk_coverage_tau{tau}.png"));
+            render(&path, CHART_SIZE_PX, |root| {
+                draw_risk_coverage(root, tau, &metapose, &gate)
+            })?;
             written.push(path);
         }
         let curves: Vec<&SampleEfficiency> = efficiency
@@ -658,6 +672,96 @@ fn draw_pr(root: &Area<'_>, tau: f64, pools: &[(String, Pooled)]) -> DrawResult 
     Ok(())
 }
 
+/// Failure rate among accepted poses against the share accepted, as the threshold on the
+/// pooled test probabilities sweeps from strict to loose.
+fn risk_coverage_curve(p: &Pooled) -> Vec<(f64, f64)> {
+    let mut order: Vec<usize> = (0..p.p_fail.len()).collect();
+    order.sort_by(|&a, &b| p.p_fail[a].total_cmp(&p.p_fail[b]));
+    let n = order.len().max(1) as f64;
+    let mut failures = 0usize;
+    order
+        .iter()
+        .enumerate()
+        .map(|(j, &i)| {
+            failures += usize::from(p.labels[i]);
+            ((j + 1) as f64 / n, failures as f64 / (j + 1) as f64)
+        })
+        .collect()
+}
+
+fn draw_risk_coverage(
+    root: &Area<'_>,
+    tau: f64,
+    pool: &Pooled,
+    gate: &[&RiskGateRow],
+) -> DrawResult {
+    let curve = risk_coverage_curve(pool);
+    let top = curve
+        .iter()
+        .map(|c| c.1)
+        .fold(0.0f64, f64::max)
+        .clamp(0.12, 1.0)
+        * 1.05;
+    let mut chart = ChartBuilder::on(root)
+        .caption(
+            format!("Risk–coverage, τ = {tau}° (Meta Pose, pooled test predictions)"),
+            font(24),
+        )
+        .margin(20)
+        .x_label_area_size(60)
+        .y_label_area_size(75)
+        .build_cartesian_2d(0f64..1f64, 0f64..top)?;
+    chart
+        .configure_mesh()
+        .x_desc("coverage (share of poses accepted)")
+        .y_desc("risk (failures among accepted)")
+        .axis_desc_style(font(18))
+        .label_style(font(15))
+        .light_line_style(WHITE)
+        .draw()?;
+    chart
+        .draw_series(LineSeries::new(curve, BLACK.stroke_width(2)))?
+        .label(format!(
+            "any threshold on the test data itself (n = {})",
+            pool.labels.len()
+        ))
+        .legend(|(x, y)| PathElement::new([(x, y), (x + 22, y)], BLACK.stroke_width(2)));
+    for (i, r) in gate.iter().enumerate() {
+        let g = colour(i);
+        chart.draw_series(DashedLineSeries::new(
+            [(0.0, r.target), (1.0, r.target)],
+            6,
+            4,
+            g.stroke_width(1),
+        ))?;
+        let label = match r.achieved {
+            Some(a) => format!(
+                "gate at {:.0} %: achieved {:.1} %, coverage {:.1} %",
+                100.0 * r.target,
+                100.0 * a,
+                100.0 * r.coverage
+            ),
+            None => format!("gate at {:.0} %: accepts nothing", 100.0 * r.target),
+        };
+        // A gate that accepts nothing has no point: it appears in the legend only.
+        let point = r
+            .achieved
+            .map(|a| Circle::new((r.coverage, a), 7, g.filled()));
+        chart
+            .draw_series(point)?
+            .label(label)
+            .legend(move |(x, y)| Circle::new((x + 11, y), 6, g.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font(font(16))
+        .background_style(WHITE.mix(0.85))
+        .border_style(GREY)
+        .draw()?;
+    Ok(())
+}
+
 fn draw_efficiency(root: &Area<'_>, tau: f64, curves: &[&SampleEfficiency]) -> DrawResult {
     let (root, foot) = root.split_vertically(CHART_SIZE_PX.1 - FOOTNOTE_PX);
     let root = &root;
@@ -881,6 +985,18 @@ fn draw_visibility(root: &Area<'_>, table: &VisibilityTable) -> DrawResult {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn risk_coverage_sweeps_from_the_lowest_probability() {
+        let p = Pooled {
+            labels: vec![true, false, false, true],
+            p_fail: vec![0.9, 0.1, 0.2, 0.3],
+        };
+        assert_eq!(
+            risk_coverage_curve(&p),
+            [(0.25, 0.0), (0.5, 0.0), (0.75, 1.0 / 3.0), (1.0, 0.5)]
+        );
+    }
     use crate::eval::analysis::{EfficiencyPoint, EfficiencySettings};
     use crate::eval::protocol::{ResultRow, Summary};
     use crate::eval::report::{ProtocolInfo, ReportRow};
@@ -972,6 +1088,7 @@ mod tests {
             visibility: Vec::new(),
             accuracy: Vec::new(),
             sample_efficiency: Vec::new(),
+            risk_gate: Vec::new(),
         }
     }
 
@@ -1181,6 +1298,8 @@ mod tests {
             &models,
             &settings,
             BTreeMap::new(),
+            None,
+            0.95,
         );
         let eff_settings = EfficiencySettings {
             sizes: vec![10, 20],

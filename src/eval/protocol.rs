@@ -148,6 +148,8 @@ pub struct ProtocolOutcome {
     pub rows: Vec<ResultRow>,
     /// Test predictions per object, per training fold.
     pub predictions: BTreeMap<String, Vec<FoldPredictions>>,
+    /// The detector trained on each fold, per object (`None` where a fold had one class).
+    pub detectors: BTreeMap<String, Vec<Option<Detector>>>,
 }
 
 /// Runs reverse k-fold for one method at one τ over every object.
@@ -167,6 +169,7 @@ pub fn reverse_kfold(
     let mut pooled = FoldMetrics::default();
     let mut mean_over_objects: Vec<FoldMetrics> = Vec::new();
     let mut predictions: BTreeMap<String, Vec<FoldPredictions>> = BTreeMap::new();
+    let mut detectors: BTreeMap<String, Vec<Option<Detector>>> = BTreeMap::new();
     for fold in 0..k {
         let (mut all_l, mut all_p, mut all_v) = (Vec::new(), Vec::new(), Vec::new());
         let mut this_fold = FoldMetrics::default();
@@ -180,7 +183,7 @@ pub fn reverse_kfold(
                 samples: rows.len(),
                 failures: labels.iter().filter(|&&l| l).count(),
             };
-            let preds = match Detector::train_with(
+            let trained = Detector::train_with(
                 object,
                 tau_deg,
                 feature_names(object),
@@ -188,7 +191,8 @@ pub fn reverse_kfold(
                 &labels,
                 info,
                 regularisation,
-            ) {
+            );
+            let preds = match &trained {
                 Ok(det) => {
                     let mut fp = FoldPredictions::default();
                     for i in (0..s.rows.len()).filter(|&i| s.folds[i] != fold) {
@@ -222,6 +226,10 @@ pub fn reverse_kfold(
             all_p.extend_from_slice(&preds.p_fail);
             all_v.extend_from_slice(&preds.verdict);
             predictions.entry(object.clone()).or_default().push(preds);
+            detectors
+                .entry(object.clone())
+                .or_default()
+                .push(trained.ok());
         }
         pooled.push(&all_l, &all_p, &all_v);
         mean_over_objects.push(this_fold);
@@ -252,7 +260,11 @@ pub fn reverse_kfold(
         .map(|s| s.labels.iter().filter(|&&l| l).count() as f64 / s.labels.len().max(1) as f64)
         .collect();
     rows.push(mean.row(tau_deg, method, "mean", Summary::of(&object_rates).mean));
-    ProtocolOutcome { rows, predictions }
+    ProtocolOutcome {
+        rows,
+        predictions,
+        detectors,
+    }
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
 use super::records::Record;
+use super::risk_gate::{assess, RiskGateRow, RISK_TARGETS};
 use crate::conformal::PoseSpread;
 use crate::detector::Regularisation;
 use crate::features::{feature_names, full_feature_names, max_uncertainty};
@@ -132,6 +133,10 @@ pub struct Report {
     /// AUROC against the number of training samples per object.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub sample_efficiency: Vec<super::analysis::SampleEfficiency>,
+    /// The risk gate of Meta Pose per τ, object (and `all`) and target risk: thresholds
+    /// chosen on the calibration split, achieved risk and coverage on the test folds.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub risk_gate: Vec<RiskGateRow>,
 }
 
 /// The protocol block of `report.json`.
@@ -155,15 +160,73 @@ pub struct ReportRow {
     pub labels: String,
 }
 
+/// One method's samples labelled at one τ.
+#[derive(Debug, Clone, Copy)]
+struct Labelled {
+    method: Method,
+    tau_deg: f64,
+    symmetry_aware: bool,
+}
+
+/// Per object: the samples, the record index of each, the feature names.
+struct MethodSamples {
+    samples: BTreeMap<String, ObjectSamples>,
+    owner: BTreeMap<String, Vec<usize>>,
+    columns: BTreeMap<String, Vec<String>>,
+}
+
+impl Labelled {
+    /// The samples of the records `(index, fold)` that the method can score.
+    fn samples(
+        &self,
+        records: &[Record],
+        indexed: impl Iterator<Item = (usize, usize)>,
+        model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    ) -> MethodSamples {
+        let mut out = MethodSamples {
+            samples: BTreeMap::new(),
+            owner: BTreeMap::new(),
+            columns: BTreeMap::new(),
+        };
+        for (i, f) in indexed {
+            let r = &records[i];
+            let Some((name, model)) = model_keypoints.get(&r.obj_id) else {
+                continue;
+            };
+            let Some(row) = self.method.row(r, model) else {
+                continue;
+            };
+            let err = if self.symmetry_aware {
+                r.rot_err_sym_deg
+            } else {
+                r.rot_err_deg
+            };
+            let s = out.samples.entry(name.clone()).or_default();
+            s.rows.push(row);
+            s.labels.push(err.unwrap_or(f64::INFINITY) > self.tau_deg);
+            s.folds.push(f);
+            out.owner.entry(name.clone()).or_default().push(i);
+            out.columns
+                .entry(name.clone())
+                .or_insert_with(|| self.method.columns(model.len()));
+        }
+        out
+    }
+}
+
 /// Runs the protocol over the records for every method, τ and label variant; fills each
 /// record's `fold` and `p_fail` (the mean over the k − 1 detectors that tested it, geodesic
-/// labels) and returns the report.
+/// labels) and returns the report. With `calibration` records (a split apart from these),
+/// also assesses the risk gate of Meta Pose at [`RISK_TARGETS`] with confidence
+/// `gate_confidence` (`Report::risk_gate`).
 pub fn evaluate(
     dataset: &str,
     records: &mut [Record],
     model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
     settings: &ProtocolSettings,
     timing_us: BTreeMap<String, f64>,
+    calibration: Option<&[Record]>,
+    gate_confidence: f64,
 ) -> Report {
     let mut unscored: BTreeMap<String, usize> = BTreeMap::new();
     let scored: Vec<usize> = (0..records.len())
@@ -185,32 +248,24 @@ pub fn evaluate(
         records[i].fold = Some(f);
     }
     let mut results = Vec::new();
+    let mut risk_gate = Vec::new();
     for &tau in &settings.taus_deg {
         for method in Method::ALL {
             for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
-                let mut samples: BTreeMap<String, ObjectSamples> = BTreeMap::new();
-                let mut owner: BTreeMap<String, Vec<usize>> = BTreeMap::new();
-                let mut columns: BTreeMap<String, Vec<String>> = BTreeMap::new();
-                for (&i, &f) in scored.iter().zip(&folds) {
-                    let r = &records[i];
-                    let (name, model) = &model_keypoints[&r.obj_id];
-                    let Some(row) = method.row(r, model) else {
-                        continue;
-                    };
-                    let err = if sym {
-                        r.rot_err_sym_deg
-                    } else {
-                        r.rot_err_deg
-                    };
-                    let s = samples.entry(name.clone()).or_default();
-                    s.rows.push(row);
-                    s.labels.push(err.unwrap_or(f64::INFINITY) > tau);
-                    s.folds.push(f);
-                    owner.entry(name.clone()).or_default().push(i);
-                    columns
-                        .entry(name.clone())
-                        .or_insert_with(|| method.columns(model.len()));
-                }
+                let labelled = Labelled {
+                    method,
+                    tau_deg: tau,
+                    symmetry_aware: sym,
+                };
+                let MethodSamples {
+                    samples,
+                    owner,
+                    columns,
+                } = labelled.samples(
+                    records,
+                    scored.iter().copied().zip(folds.iter().copied()),
+                    model_keypoints,
+                );
                 if samples.is_empty() {
                     // The records carry nothing for this method (no calibration, no render).
                     continue;
@@ -240,6 +295,12 @@ pub fn evaluate(
                         }
                     }
                 }
+                if let (Some(cal), Method::MetaPose, false) = (calibration, method, sym) {
+                    let held_out = labelled
+                        .samples(cal, (0..cal.len()).map(|i| (i, 0)), model_keypoints)
+                        .samples;
+                    risk_gate.extend(assess(&out, &held_out, tau, &RISK_TARGETS, gate_confidence));
+                }
                 results.extend(out.rows.into_iter().map(|row| ReportRow {
                     row,
                     labels: variant.to_string(),
@@ -264,6 +325,7 @@ pub fn evaluate(
         visibility: Vec::new(),
         accuracy: Vec::new(),
         sample_efficiency: Vec::new(),
+        risk_gate,
     }
 }
 

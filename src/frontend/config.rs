@@ -10,10 +10,11 @@ use std::path::{Path, PathBuf};
 
 use serde_yaml::Value;
 
+use crate::detector::risk::RiskTarget;
 use crate::detector::DetectorError;
 use crate::frontend::convert::{GatePolicy, OutputSettings};
 use crate::keypoints::{KeypointNetwork, NetworkError};
-use crate::pipeline::{Pipeline, PipelineConfig, PnpWeights};
+use crate::pipeline::{GateDecision, Pipeline, PipelineConfig, PnpWeights};
 use crate::pnp::PnpParams;
 use crate::sync::SyncConfig;
 
@@ -88,6 +89,13 @@ pub struct FrontendConfig {
     pub thresholds: BTreeMap<String, f64>,
     /// Who reaches `~/accepted` (`gate_policy`: `accepted_only` | `allow_no_detector`).
     pub gate_policy: GatePolicy,
+    /// The risk gate: the largest failure rate among the poses that reach `~/accepted`
+    /// (`gate_risk`, in [0, 1); 0 = off, the detectors' t* or `thresholds` decide). Each
+    /// object's threshold is then the largest its detector's calibration data certifies
+    /// ([`crate::detector::risk`]); an object that cannot be certified accepts nothing.
+    pub gate_risk: f64,
+    /// Probability with which the risk gate's bound holds (`gate_confidence`, in (0, 1)).
+    pub gate_confidence: f64,
     /// Keypoints with a confidence above this take part in PnP (`min_confidence`, in [0, 1]).
     pub min_confidence: f64,
     /// PnP RANSAC inlier threshold on the reprojection error, px (`reprojection_px`).
@@ -126,6 +134,8 @@ impl Default for FrontendConfig {
             tau_deg: pipeline.tau_deg,
             thresholds: BTreeMap::new(),
             gate_policy: GatePolicy::default(),
+            gate_risk: 0.0,
+            gate_confidence: 0.95,
             min_confidence: pipeline.min_confidence,
             reprojection_px: pipeline.pnp.reprojection_px,
             pnp_weights: pipeline.pnp_weights,
@@ -216,6 +226,20 @@ impl FrontendConfig {
             "threads" => self.threads = count(name, v)?,
             "tau_deg" => self.tau_deg = non_negative(name, v)?,
             "gate_policy" => self.gate_policy = parsed(name, v)?,
+            "gate_risk" => {
+                let r = probability(name, v)?;
+                if r >= 1.0 {
+                    return Err(bad(name, "must be below 1 (0 = off)".into()));
+                }
+                self.gate_risk = r;
+            }
+            "gate_confidence" => {
+                let c = probability(name, v)?;
+                if c <= 0.0 || c >= 1.0 {
+                    return Err(bad(name, format!("must be in (0, 1), got {c}")));
+                }
+                self.gate_confidence = c;
+            }
             "min_confidence" => self.min_confidence = probability(name, v)?,
             "reprojection_px" => {
                 let px = non_negative(name, v)?;
@@ -333,7 +357,54 @@ impl FrontendConfig {
         } else {
             tracing::warn!(dir = %self.detectors.display(), "no detectors: every object is unscored (no_detector)");
         }
+        if let Some(target) = self.risk_target() {
+            for (object, decision) in pipeline.apply_risk_gate(target) {
+                log_gate(&object, &decision, target);
+            }
+        }
         Ok(pipeline)
+    }
+
+    /// The risk gate's target, when `gate_risk` is on.
+    pub fn risk_target(&self) -> Option<RiskTarget> {
+        (self.gate_risk > 0.0).then_some(RiskTarget {
+            risk: self.gate_risk,
+            confidence: self.gate_confidence,
+        })
+    }
+}
+
+fn log_gate(object: &str, decision: &GateDecision, target: RiskTarget) {
+    match decision {
+        GateDecision::Gated(c) => match c.threshold {
+            Some(t) => tracing::info!(
+                object,
+                threshold = t,
+                risk = target.risk,
+                confidence = target.confidence,
+                calibration_accepted = c.accepted,
+                calibration_failures = c.failures,
+                upper_bound = c.upper_bound,
+                "risk gate: threshold certified"
+            ),
+            None => tracing::warn!(
+                object,
+                risk = target.risk,
+                confidence = target.confidence,
+                calibration_n = c.calibration_n,
+                needs_accepted = c.min_accepted,
+                upper_bound = c.upper_bound,
+                "risk gate: no threshold certified; the object accepts nothing"
+            ),
+        },
+        GateDecision::NoCalibration => tracing::warn!(
+            object,
+            "risk gate: the detector has no calibration data (train-detectors --calibration); the object accepts nothing"
+        ),
+        GateDecision::Explicit => tracing::info!(
+            object,
+            "risk gate: an explicit thresholds entry stays in force"
+        ),
     }
 }
 
@@ -440,6 +511,8 @@ mod tests {
             ("sync_queue", Value::from(0)),
             ("thresholds.ape", Value::from(2.0)),
             ("full", Value::from("yes")),
+            ("gate_risk", Value::from(1.0)),
+            ("gate_confidence", Value::from(1.0)),
         ] {
             let e = c.set(name, &v).unwrap_err();
             assert!(

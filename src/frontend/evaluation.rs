@@ -53,6 +53,9 @@ pub struct EvalConfig {
     pub conformal_poses: usize,
     /// Also run Meta Pose-Full on the evaluated split (meshes from `<dataset>/models`).
     pub full: bool,
+    /// Assess the risk gate on the calibration split with this confidence
+    /// (`Report::risk_gate`; `None`: leave it out).
+    pub risk_gate: Option<f64>,
 }
 
 /// Why an evaluation stopped.
@@ -155,7 +158,10 @@ pub fn run(
             pipeline,
             &mut progress,
         )?;
-        Some(calibrate(&recs, &model_kp, crop, config.conformal_alpha)?)
+        Some((
+            calibrate(&recs, &model_kp, crop, config.conformal_alpha)?,
+            recs,
+        ))
     } else {
         tracing::warn!(
             split = %config.calibration_split,
@@ -168,7 +174,7 @@ pub fn run(
     }
     let mut records = split_records(config, &config.split, "records", pipeline, &mut progress)?;
     let mut extras = ReportExtras::default();
-    if let Some(calibrations) = calibration {
+    if let Some((calibrations, calibration_records)) = calibration {
         let sampling = Sampling {
             poses: config.conformal_poses,
             min_confidence: pipeline.config().min_confidence,
@@ -193,6 +199,7 @@ pub fn run(
             "conformal sets"
         );
         extras.conformal = Some(summary);
+        extras.risk_gate = config.risk_gate.map(|c| (calibration_records, c));
     }
     extras.runtime = runtime_table(&records);
     let settings = ProtocolSettings {
