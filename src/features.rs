@@ -251,6 +251,73 @@ pub fn max_uncertainty(confidences: &[f64]) -> f64 {
         .fold(f64::NEG_INFINITY, f64::max)
 }
 
+/// Names of [`translation_features`], in order.
+pub const TRANSLATION_FEATURE_NAMES: [&str; 6] = [
+    "log_box_scale",
+    "log_spread_ratio",
+    "box_offset_x",
+    "box_offset_y",
+    "centroid_offset_x",
+    "centroid_offset_y",
+];
+
+/// Features that see translation (above all depth) errors, which the rotation features barely
+/// do: PnP fits the keypoints, so a wrong depth shows as disagreement between the model's
+/// projected size and position at the pose and what the image says about the object:
+/// - `log_box_scale`: ln of the detection box's size √(w·h) over that of the box around the
+///   model keypoints projected at the pose (1 → 0 for a right depth; a pose too far gives > 0),
+/// - `log_spread_ratio`: ln of the predicted keypoints' RMS spread about their centroid over
+///   the projected model keypoints' spread,
+/// - `box_offset_x|y`: detection box centre minus projected keypoint box centre, over √(w·h),
+/// - `centroid_offset_x|y`: predicted keypoint centroid minus projected keypoint centroid, over
+///   √(w·h).
+///
+/// `bbox_px` is the detection `[x, y, w, h]` (px). `None` when the box or a spread is empty, a
+/// model keypoint projects behind the camera, or the inputs are not finite.
+pub fn translation_features(input: &FeatureInput<'_>, bbox_px: [f64; 4]) -> Option<[f64; 6]> {
+    let k = input.model_keypoints_mm.len();
+    if k == 0 || input.keypoints_px.len() != k {
+        return None;
+    }
+    let projected: Vec<Point2<f64>> = input
+        .model_keypoints_mm
+        .iter()
+        .map(|x| input.intrinsics.project(&input.pose.transform(x)))
+        .collect::<Option<_>>()?;
+    let size = (bbox_px[2] * bbox_px[3]).sqrt();
+    let (lo, hi) = projected.iter().fold(
+        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+        |(lo, hi), p| {
+            (
+                [lo[0].min(p.x), lo[1].min(p.y)],
+                [hi[0].max(p.x), hi[1].max(p.y)],
+            )
+        },
+    );
+    let projected_size = ((hi[0] - lo[0]) * (hi[1] - lo[1])).sqrt();
+    let centroid = |pts: &[Point2<f64>]| {
+        let n = pts.len() as f64;
+        let (sx, sy) = pts.iter().fold((0.0, 0.0), |(x, y), p| (x + p.x, y + p.y));
+        Point2::new(sx / n, sy / n)
+    };
+    let spread = |pts: &[Point2<f64>], c: Point2<f64>| {
+        (pts.iter().map(|p| (p - c).norm_squared()).sum::<f64>() / pts.len() as f64).sqrt()
+    };
+    let (cp, cq) = (centroid(input.keypoints_px), centroid(&projected));
+    let (sp, sq) = (spread(input.keypoints_px, cp), spread(&projected, cq));
+    let box_centre = Point2::new(bbox_px[0] + 0.5 * bbox_px[2], bbox_px[1] + 0.5 * bbox_px[3]);
+    let projected_centre = Point2::new(0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]));
+    let out = [
+        (size / projected_size).ln(),
+        (sp / sq).ln(),
+        (box_centre.x - projected_centre.x) / size,
+        (box_centre.y - projected_centre.y) / size,
+        (cp.x - cq.x) / size,
+        (cp.y - cq.y) / size,
+    ];
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -456,5 +523,41 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn translation_features_of_a_right_and_a_too_far_pose() {
+        let (k, pose, model) = four_keypoint_case();
+        // The predictions are the projections and the box is theirs: every feature is 0.
+        let pred = [
+            Point2::new(320.0, 240.0),
+            Point2::new(330.0, 240.0),
+            Point2::new(320.0, 250.0),
+            Point2::new(330.0, 250.0),
+        ];
+        let conf = [1.0; 4];
+        let input = |pose| FeatureInput {
+            intrinsics: &k,
+            pose,
+            model_keypoints_mm: &model,
+            keypoints_px: &pred,
+            confidences: &conf,
+        };
+        let bbox = [320.0, 240.0, 10.0, 10.0];
+        let f = translation_features(&input(&pose), bbox).unwrap();
+        assert!(f.iter().all(|v| v.abs() < 1e-12), "{f:?}");
+        // At 4 m the model projects to a 5 px square at (320..325, 240..245): the box and the
+        // keypoints are twice its size (ln 2), their centres 2.5 px = 0.25 box off each way.
+        let far = Pose::new(Matrix3::identity(), Vector3::new(0.0, 0.0, 4000.0));
+        let f = translation_features(&input(&far), bbox).unwrap();
+        let ln2 = 2f64.ln();
+        let want = [ln2, ln2, 0.25, 0.25, 0.25, 0.25];
+        for (got, want) in f.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{f:?}");
+        }
+        assert_eq!(
+            translation_features(&input(&pose), [0.0, 0.0, 0.0, 5.0]),
+            None
+        );
     }
 }

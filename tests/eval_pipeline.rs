@@ -183,6 +183,26 @@ fn eval_scores_every_detection_and_caches_records() {
             assert_eq!(g["achieved"].is_null(), g["accepted"] == 0, "{g}");
         }
     }
+    // Translation failures beside rotation: both label sets, with the diameter share that
+    // defines them and no rotation threshold.
+    if !posed.is_empty() {
+        let rows: Vec<&Value> = rep["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["method"] == "metapose-translation" && r["object"] == "all")
+            .collect();
+        let labels: Vec<&str> = rows.iter().map(|r| r["labels"].as_str().unwrap()).collect();
+        assert_eq!(labels, ["translation", "add"]);
+        for r in rows {
+            assert!(
+                r["tau_deg"].is_null() && r["share_of_diameter"] == 0.1,
+                "{r}"
+            );
+            let rate = r["failure_rate"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&rate), "{r}");
+        }
+    }
     // Runtime per image for every method the records have timings of.
     if !posed.is_empty() {
         let rt: Vec<&str> = rep["runtime"]["methods"]

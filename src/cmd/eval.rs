@@ -38,6 +38,13 @@ pub struct Args {
     /// Leave the risk gate out of the report.
     #[arg(long)]
     no_risk_gate: bool,
+    /// A translation error above this share of the object's diameter is a translation failure
+    /// (the `metapose-translation` rows; ADD(-S) > 0.1·d is the second label set).
+    #[arg(long, default_value_t = 0.1)]
+    translation_share: f64,
+    /// Leave the translation-failure rows out of the report.
+    #[arg(long)]
+    no_translation: bool,
     /// Network, PnP and the params file (Meta Pose-Full's meshes are the dataset's
     /// `models/`).
     #[command(flatten)]
@@ -95,6 +102,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         conformal_poses: args.conformal_poses,
         full: config.full,
         risk_gate: (!args.no_risk_gate).then_some(config.gate_confidence),
+        translation_share: (!args.no_translation).then_some(args.translation_share),
     };
     // One bar per split the pipeline runs on (none for a cache hit).
     let mut bar: Option<(String, indicatif::ProgressBar)> = None;

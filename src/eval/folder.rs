@@ -14,9 +14,10 @@ use super::analysis::{
 use super::conformal::{conformal_markdown, ConformalSummary};
 use super::plots::{plots_markdown, write_plots};
 use super::records::{write_records, Record};
-use super::report::{evaluate, markdown, ProtocolSettings, Report};
+use super::report::{evaluate, markdown, Assessments, ProtocolSettings, Report};
 use super::risk_gate::risk_gate_markdown;
 use super::runtime::{runtime_markdown, RuntimeTable};
+use super::translation::TranslationTruth;
 
 /// A report folder could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -69,6 +70,8 @@ pub struct ReportExtras {
     /// Records of a calibration split apart from the evaluated one, and the confidence of the
     /// risk gate assessed on them (`Report::risk_gate`).
     pub risk_gate: Option<(Vec<Record>, f64)>,
+    /// The objects' geometry for the translation-failure rows.
+    pub translation: Option<TranslationTruth>,
 }
 
 /// Runs the protocol on `records` (folds and predictions are written into them) and writes the
@@ -87,9 +90,12 @@ pub fn write_report_folder(
     let io = |path: PathBuf| move |source| FolderError::Io { path, source };
     std::fs::create_dir_all(dir).map_err(io(dir.to_path_buf()))?;
     let timing = median_timings(records);
-    let (calibration, confidence) = match &extras.risk_gate {
-        Some((records, confidence)) => (Some(records.as_slice()), *confidence),
-        None => (None, 0.95),
+    let assessments = Assessments {
+        risk_gate: extras
+            .risk_gate
+            .as_ref()
+            .map(|(records, confidence)| (records.as_slice(), *confidence)),
+        translation: extras.translation.as_ref(),
     };
     let mut report = evaluate(
         dataset,
@@ -97,8 +103,7 @@ pub fn write_report_folder(
         model_keypoints,
         settings,
         timing,
-        calibration,
-        confidence,
+        assessments,
     );
     report.conformal = extras.conformal;
     report.runtime = extras.runtime;

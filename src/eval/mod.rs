@@ -12,3 +12,4 @@ pub mod records;
 pub mod report;
 pub mod risk_gate;
 pub mod runtime;
+pub mod translation;

@@ -283,7 +283,12 @@ pub fn write_plots(
         path: dir.display().to_string(),
         source,
     })?;
-    let mut taus: Vec<f64> = report.results.iter().map(|r| r.row.tau_deg).collect();
+    let mut taus: Vec<f64> = report
+        .results
+        .iter()
+        .map(|r| r.row.tau_deg)
+        .filter(|t| t.is_finite())
+        .collect();
     taus.sort_by(f64::total_cmp);
     taus.dedup();
     let mut written = Vec::new();
@@ -1080,6 +1085,7 @@ mod tests {
                         ece: s,
                     },
                     labels: "geodesic".into(),
+                    share_of_diameter: None,
                 })
                 .collect(),
             conformal: None,
@@ -1298,8 +1304,7 @@ mod tests {
             &models,
             &settings,
             BTreeMap::new(),
-            None,
-            0.95,
+            Default::default(),
         );
         let eff_settings = EfficiencySettings {
             sizes: vec![10, 20],

@@ -10,7 +10,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
 use crate::conformal::PoseSpread;
-use crate::features::{full_features, render_free, FeatureInput, RenderCheck};
+use crate::features::{
+    full_features, render_free, translation_features, FeatureInput, RenderCheck,
+};
 use crate::geometry::Pose;
 
 /// One detection's record. Unscored detections carry what is known and `null` elsewhere.
@@ -93,6 +95,17 @@ impl Record {
     pub fn full_features(&self, model_keypoints_mm: &[Vector3<f64>]) -> Option<Vec<f64>> {
         let parts = self.feature_parts()?;
         full_features(&parts.input(model_keypoints_mm), self.render.as_ref()?).ok()
+    }
+
+    /// The translation detector's features: render-free, then
+    /// [`crate::features::translation_features`] (box and keypoint spread against the model's
+    /// projection at the pose), when the record has a pose.
+    pub fn translation_features(&self, model_keypoints_mm: &[Vector3<f64>]) -> Option<Vec<f64>> {
+        let parts = self.feature_parts()?;
+        let input = parts.input(model_keypoints_mm);
+        let mut row = render_free(&input).ok()?;
+        row.extend(translation_features(&input, self.bbox)?);
+        Some(row)
     }
 
     /// Pose, intrinsics, keypoints (px) and confidences, when the record has a pose.

@@ -11,9 +11,12 @@ use serde::Serialize;
 use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
 use super::records::Record;
 use super::risk_gate::{assess, RiskGateRow, RISK_TARGETS};
+use super::translation::{TranslationLabels, TranslationTruth};
 use crate::conformal::PoseSpread;
 use crate::detector::Regularisation;
-use crate::features::{feature_names, full_feature_names, max_uncertainty};
+use crate::features::{
+    feature_names, full_feature_names, max_uncertainty, TRANSLATION_FEATURE_NAMES,
+};
 
 /// A failure-detection method of the report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,10 +34,14 @@ pub enum Method {
     /// Render-free Meta Pose with C chosen per object and fold by inner 3-fold cross-validation
     /// on the training fold (not in the paper: an extra row beside its C = 1).
     MetaPoseCv,
+    /// Translation failures (not in the paper): render-free features plus
+    /// [`crate::features::translation_features`], labelled by the translation error or ADD(-S)
+    /// against a share of the object's diameter ([`super::translation`]).
+    MetaPoseTranslation,
 }
 
 impl Method {
-    /// Every method, in the report's order (the paper's table rows).
+    /// Every rotation-failure method, in the report's order (the paper's table rows).
     pub const ALL: [Method; 5] = [
         Method::MaxConfidence,
         Method::Conformal,
@@ -45,7 +52,10 @@ impl Method {
 
     /// The method of a name ([`Method::name`]).
     pub fn from_name(name: &str) -> Option<Method> {
-        Method::ALL.into_iter().find(|m| m.name() == name)
+        Method::ALL
+            .into_iter()
+            .chain([Method::MetaPoseTranslation])
+            .find(|m| m.name() == name)
     }
 
     /// The name used in `report.json` and `records.jsonl`.
@@ -56,6 +66,7 @@ impl Method {
             Method::Conformal => "conformal",
             Method::MetaPoseFull => "metapose-full",
             Method::MetaPoseCv => "metapose-cv",
+            Method::MetaPoseTranslation => "metapose-translation",
         }
     }
 
@@ -74,6 +85,11 @@ impl Method {
             Method::MaxConfidence => vec!["u_max".to_string()],
             Method::Conformal => PoseSpread::NAMES.iter().map(|s| s.to_string()).collect(),
             Method::MetaPoseFull => full_feature_names(k),
+            Method::MetaPoseTranslation => {
+                let mut names = feature_names(k);
+                names.extend(TRANSLATION_FEATURE_NAMES.iter().map(|s| s.to_string()));
+                names
+            }
         }
     }
 
@@ -87,6 +103,7 @@ impl Method {
             )]),
             Method::Conformal => r.conformal.map(|c| c.features().to_vec()),
             Method::MetaPoseFull => r.full_features(model),
+            Method::MetaPoseTranslation => r.translation_features(model),
         }
     }
 }
@@ -156,16 +173,12 @@ pub struct ReportRow {
     /// The protocol's metrics.
     #[serde(flatten)]
     pub row: ResultRow,
-    /// `geodesic` (plain rotation error) or `symmetry-aware`.
+    /// `geodesic` (plain rotation error) or `symmetry-aware`; `translation` (translation
+    /// error) or `add` (ADD(-S)) for the translation rows, whose `tau_deg` is null.
     pub labels: String,
-}
-
-/// One method's samples labelled at one τ.
-#[derive(Debug, Clone, Copy)]
-struct Labelled {
-    method: Method,
-    tau_deg: f64,
-    symmetry_aware: bool,
+    /// The translation rows' failure threshold, a share of the object's diameter.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub share_of_diameter: Option<f64>,
 }
 
 /// Per object: the samples, the record index of each, the feature names.
@@ -175,58 +188,75 @@ struct MethodSamples {
     columns: BTreeMap<String, Vec<String>>,
 }
 
-impl Labelled {
-    /// The samples of the records `(index, fold)` that the method can score.
-    fn samples(
-        &self,
-        records: &[Record],
-        indexed: impl Iterator<Item = (usize, usize)>,
-        model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
-    ) -> MethodSamples {
-        let mut out = MethodSamples {
-            samples: BTreeMap::new(),
-            owner: BTreeMap::new(),
-            columns: BTreeMap::new(),
+/// The samples of `method` from the records `(index, fold)` that it can score and `label`
+/// labels (`true` = failure).
+fn method_samples(
+    method: Method,
+    records: &[Record],
+    indexed: impl Iterator<Item = (usize, usize)>,
+    model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
+    label: &dyn Fn(&Record) -> Option<bool>,
+) -> MethodSamples {
+    let mut out = MethodSamples {
+        samples: BTreeMap::new(),
+        owner: BTreeMap::new(),
+        columns: BTreeMap::new(),
+    };
+    for (i, f) in indexed {
+        let r = &records[i];
+        let Some((name, model)) = model_keypoints.get(&r.obj_id) else {
+            continue;
         };
-        for (i, f) in indexed {
-            let r = &records[i];
-            let Some((name, model)) = model_keypoints.get(&r.obj_id) else {
-                continue;
-            };
-            let Some(row) = self.method.row(r, model) else {
-                continue;
-            };
-            let err = if self.symmetry_aware {
-                r.rot_err_sym_deg
-            } else {
-                r.rot_err_deg
-            };
-            let s = out.samples.entry(name.clone()).or_default();
-            s.rows.push(row);
-            s.labels.push(err.unwrap_or(f64::INFINITY) > self.tau_deg);
-            s.folds.push(f);
-            out.owner.entry(name.clone()).or_default().push(i);
-            out.columns
-                .entry(name.clone())
-                .or_insert_with(|| self.method.columns(model.len()));
-        }
-        out
+        let (Some(row), Some(failed)) = (method.row(r, model), label(r)) else {
+            continue;
+        };
+        let s = out.samples.entry(name.clone()).or_default();
+        s.rows.push(row);
+        s.labels.push(failed);
+        s.folds.push(f);
+        out.owner.entry(name.clone()).or_default().push(i);
+        out.columns
+            .entry(name.clone())
+            .or_insert_with(|| method.columns(model.len()));
     }
+    out
+}
+
+/// Rotation labels at τ: the geodesic or symmetry-aware error above τ (a missing error counts
+/// as a failure).
+fn rotation_label(tau_deg: f64, symmetry_aware: bool) -> impl Fn(&Record) -> Option<bool> {
+    move |r| {
+        let err = if symmetry_aware {
+            r.rot_err_sym_deg
+        } else {
+            r.rot_err_deg
+        };
+        Some(err.unwrap_or(f64::INFINITY) > tau_deg)
+    }
+}
+
+/// Parts of the report that need more than the evaluated records.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Assessments<'a> {
+    /// Records of a calibration split apart from the evaluated one, and the confidence of the
+    /// risk gate assessed on them (`Report::risk_gate`).
+    pub risk_gate: Option<(&'a [Record], f64)>,
+    /// The objects' geometry for the translation-failure rows.
+    pub translation: Option<&'a TranslationTruth>,
 }
 
 /// Runs the protocol over the records for every method, τ and label variant; fills each
 /// record's `fold` and `p_fail` (the mean over the k − 1 detectors that tested it, geodesic
-/// labels) and returns the report. With `calibration` records (a split apart from these),
-/// also assesses the risk gate of Meta Pose at [`RISK_TARGETS`] with confidence
-/// `gate_confidence` (`Report::risk_gate`).
+/// labels) and returns the report. With `assessments`, also the risk gate of Meta Pose at
+/// [`RISK_TARGETS`] (`Report::risk_gate`) and the translation-failure rows (method
+/// `metapose-translation`, labels `translation` and `add`, `tau_deg` null).
 pub fn evaluate(
     dataset: &str,
     records: &mut [Record],
     model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
     settings: &ProtocolSettings,
     timing_us: BTreeMap<String, f64>,
-    calibration: Option<&[Record]>,
-    gate_confidence: f64,
+    assessments: Assessments<'_>,
 ) -> Report {
     let mut unscored: BTreeMap<String, usize> = BTreeMap::new();
     let scored: Vec<usize> = (0..records.len())
@@ -252,19 +282,17 @@ pub fn evaluate(
     for &tau in &settings.taus_deg {
         for method in Method::ALL {
             for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
-                let labelled = Labelled {
-                    method,
-                    tau_deg: tau,
-                    symmetry_aware: sym,
-                };
+                let label = rotation_label(tau, sym);
                 let MethodSamples {
                     samples,
                     owner,
                     columns,
-                } = labelled.samples(
+                } = method_samples(
+                    method,
                     records,
                     scored.iter().copied().zip(folds.iter().copied()),
                     model_keypoints,
+                    &label,
                 );
                 if samples.is_empty() {
                     // The records carry nothing for this method (no calibration, no render).
@@ -295,17 +323,58 @@ pub fn evaluate(
                         }
                     }
                 }
-                if let (Some(cal), Method::MetaPose, false) = (calibration, method, sym) {
-                    let held_out = labelled
-                        .samples(cal, (0..cal.len()).map(|i| (i, 0)), model_keypoints)
-                        .samples;
-                    risk_gate.extend(assess(&out, &held_out, tau, &RISK_TARGETS, gate_confidence));
+                if let (Some((cal, confidence)), Method::MetaPose, false) =
+                    (assessments.risk_gate, method, sym)
+                {
+                    let held_out = method_samples(
+                        method,
+                        cal,
+                        (0..cal.len()).map(|i| (i, 0)),
+                        model_keypoints,
+                        &label,
+                    )
+                    .samples;
+                    risk_gate.extend(assess(&out, &held_out, tau, &RISK_TARGETS, confidence));
                 }
                 results.extend(out.rows.into_iter().map(|row| ReportRow {
                     row,
                     labels: variant.to_string(),
+                    share_of_diameter: None,
                 }));
             }
+        }
+    }
+    if let Some(truth) = assessments.translation {
+        let method = Method::MetaPoseTranslation;
+        for labels in TranslationLabels::ALL {
+            let s = method_samples(
+                method,
+                records,
+                scored.iter().copied().zip(folds.iter().copied()),
+                model_keypoints,
+                &|r| truth.label(r, labels),
+            );
+            if s.samples.is_empty() {
+                continue;
+            }
+            let names = |o: &str| s.columns.get(o).cloned().unwrap_or_default();
+            let out = reverse_kfold(
+                &s.samples,
+                &names,
+                settings.folds,
+                f64::NAN,
+                method.name(),
+                method.regularisation(),
+            );
+            let share = match labels {
+                TranslationLabels::Translation => truth.share,
+                TranslationLabels::Add => 0.1,
+            };
+            results.extend(out.rows.into_iter().map(|row| ReportRow {
+                row,
+                labels: labels.name().to_string(),
+                share_of_diameter: Some(share),
+            }));
         }
     }
     Report {
@@ -399,11 +468,58 @@ pub fn markdown(report: &Report) -> String {
         }
         let _ = writeln!(md);
     }
+    md.push_str(&translation_markdown(report));
     if !report.timing_us.is_empty() {
         let _ = writeln!(md, "## Timing (median µs per detection)\n");
         for (k, v) in &report.timing_us {
             let _ = writeln!(md, "- {k}: {v:.1}");
         }
     }
+    md
+}
+
+/// The translation rows beside Meta Pose's rotation rows (geodesic labels, all objects).
+fn translation_markdown(report: &Report) -> String {
+    let translation: Vec<&ReportRow> = report
+        .results
+        .iter()
+        .filter(|r| r.share_of_diameter.is_some())
+        .collect();
+    if translation.is_empty() {
+        return String::new();
+    }
+    let mut md = String::from(
+        "## Translation failures beside rotation failures\n\n\
+         | failure | method | objects | failure rate | Acc | F1 | AUROC | AUPRC | ECE |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    let rotation = report
+        .results
+        .iter()
+        .filter(|r| r.labels == "geodesic" && r.row.method == Method::MetaPose.name());
+    for r in rotation.chain(translation) {
+        let row = &r.row;
+        if row.object != "all" && row.object != "mean" {
+            continue;
+        }
+        let failure = match r.share_of_diameter {
+            Some(share) if r.labels == "add" => format!("ADD(-S) > {share}·d"),
+            Some(share) => format!("‖t̂ − t‖ > {share}·d"),
+            None => format!("θ > {}°", row.tau_deg),
+        };
+        let _ = writeln!(
+            md,
+            "| {failure} | {} | {} | {:.1} | {} | {} | {} | {} | {} |",
+            row.method,
+            row.object,
+            100.0 * row.failure_rate,
+            pct(row.accuracy.mean, row.accuracy.std),
+            pct(row.f1.mean, row.f1.std),
+            pct(row.auroc.mean, row.auroc.std),
+            pct(row.auprc.mean, row.auprc.std),
+            pct(row.ece.mean, row.ece.std),
+        );
+    }
+    md.push('\n');
     md
 }

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use super::dataset::{run_dataset_with, BoxNoise, DatasetError, DatasetRun};
-use crate::bop::{BopDataset, BopError};
+use crate::bop::{read_models_info, BopDataset, BopError};
 use crate::conformal::{ConformalError, Sampling};
 use crate::eval::cache::{CacheKey, Lookup, Miss, RecordsCache};
 use crate::eval::conformal::{annotate, calibrate, CropScale};
@@ -17,7 +17,9 @@ use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, Rep
 use crate::eval::records::{Record, RecordsError};
 use crate::eval::report::{ProtocolSettings, Report};
 use crate::eval::runtime::runtime_table;
+use crate::eval::translation::TranslationTruth;
 use crate::keypoints::NetworkError;
+use crate::mesh::Mesh;
 use crate::pipeline::Pipeline;
 
 /// What to evaluate and how (the pipeline's own settings are the pipeline's).
@@ -53,6 +55,10 @@ pub struct EvalConfig {
     pub conformal_poses: usize,
     /// Also run Meta Pose-Full on the evaluated split (meshes from `<dataset>/models`).
     pub full: bool,
+    /// Report translation failures (a translation error above this share of the object's
+    /// diameter, and ADD(-S) above 0.1·d; meshes from `<dataset>/models`); `None`: leave them
+    /// out.
+    pub translation_share: Option<f64>,
     /// Assess the risk gate on the calibration split with this confidence
     /// (`Report::risk_gate`; `None`: leave it out).
     pub risk_gate: Option<f64>,
@@ -201,6 +207,9 @@ pub fn run(
         extras.conformal = Some(summary);
         extras.risk_gate = config.risk_gate.map(|c| (calibration_records, c));
     }
+    if let Some(share) = config.translation_share {
+        extras.translation = Some(translation_truth(&config.dataset.join("models"), share)?);
+    }
     extras.runtime = runtime_table(&records);
     let settings = ProtocolSettings {
         taus_deg: config.taus_deg.clone(),
@@ -216,6 +225,25 @@ pub fn run(
         extras,
     )?;
     Ok(EvalOutput { report, markdown })
+}
+
+/// Diameters and symmetries from `<models>/models_info.json`, ADD points from each object's
+/// `obj_<id:06>.ply` (an object whose mesh cannot be read gets no translation rows, logged).
+fn translation_truth(models: &Path, share: f64) -> Result<TranslationTruth, EvalError> {
+    let infos = read_models_info(&models.join("models_info.json"))?;
+    let mut vertices = BTreeMap::new();
+    for id in infos.keys() {
+        let path = models.join(format!("obj_{id:06}.ply"));
+        match Mesh::load_ply(&path) {
+            Ok(mesh) => {
+                vertices.insert(*id, mesh.vertices_mm());
+            }
+            Err(e) => {
+                tracing::warn!(obj_id = id, error = %e, "no mesh: no translation rows for this object")
+            }
+        }
+    }
+    Ok(TranslationTruth::from_models(&infos, &vertices, share))
 }
 
 #[cfg(feature = "render")]
