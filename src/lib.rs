@@ -40,6 +40,7 @@ pub mod process_stats;
 pub mod render;
 #[cfg(all(feature = "render", feature = "onnx"))]
 pub mod render_check;
+pub mod repair;
 #[cfg(feature = "onnx")]
 pub mod replay;
 pub mod ros;

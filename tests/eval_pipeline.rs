@@ -183,6 +183,27 @@ fn eval_scores_every_detection_and_caches_records() {
             assert_eq!(g["achieved"].is_null(), g["accepted"] == 0, "{g}");
         }
     }
+    // Repair of flagged poses: per τ, counts that add up.
+    if !posed.is_empty() {
+        let repair = rep["repair"].as_array().expect("a repair list");
+        assert_eq!(repair.len(), 2);
+        for r in repair {
+            let n = |k: &str| r[k].as_u64().unwrap();
+            assert_eq!(r["object"], "all");
+            assert!(
+                n("replaced") <= n("flagged") && n("flagged") <= n("posed"),
+                "{r}"
+            );
+            assert!(n("repaired") + n("harmed") <= n("replaced"), "{r}");
+            let (before, after) = (
+                r["eps_before"].as_f64().unwrap(),
+                r["eps_after"].as_f64().unwrap(),
+            );
+            let change = (n("harmed") as f64 - n("repaired") as f64) / n("posed").max(1) as f64;
+            assert!((after - before - change).abs() < 1e-9, "{r}");
+            assert!(r["ms_per_flagged"].as_f64().unwrap() >= 0.0);
+        }
+    }
     // Translation failures beside rotation: both label sets, with the diameter share that
     // defines them and no rotation threshold.
     if !posed.is_empty() {

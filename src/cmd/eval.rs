@@ -45,6 +45,9 @@ pub struct Args {
     /// Leave the translation-failure rows out of the report.
     #[arg(long)]
     no_translation: bool,
+    /// Leave the repair of flagged poses out of the report.
+    #[arg(long)]
+    no_repair: bool,
     /// Network, PnP and the params file (Meta Pose-Full's meshes are the dataset's
     /// `models/`).
     #[command(flatten)]
@@ -103,6 +106,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         full: config.full,
         risk_gate: (!args.no_risk_gate).then_some(config.gate_confidence),
         translation_share: (!args.no_translation).then_some(args.translation_share),
+        repair: !args.no_repair,
     };
     // One bar per split the pipeline runs on (none for a cache hit).
     let mut bar: Option<(String, indicatif::ProgressBar)> = None;

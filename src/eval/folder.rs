@@ -14,6 +14,7 @@ use super::analysis::{
 use super::conformal::{conformal_markdown, ConformalSummary};
 use super::plots::{plots_markdown, write_plots};
 use super::records::{write_records, Record};
+use super::repair::{repair_markdown, RepairSettings};
 use super::report::{evaluate, markdown, Assessments, ProtocolSettings, Report};
 use super::risk_gate::risk_gate_markdown;
 use super::runtime::{runtime_markdown, RuntimeTable};
@@ -72,6 +73,8 @@ pub struct ReportExtras {
     pub risk_gate: Option<(Vec<Record>, f64)>,
     /// The objects' geometry for the translation-failure rows.
     pub translation: Option<TranslationTruth>,
+    /// Repair flagged poses as the pipeline's PnP would.
+    pub repair: Option<RepairSettings>,
 }
 
 /// Runs the protocol on `records` (folds and predictions are written into them) and writes the
@@ -96,6 +99,7 @@ pub fn write_report_folder(
             .as_ref()
             .map(|(records, confidence)| (records.as_slice(), *confidence)),
         translation: extras.translation.as_ref(),
+        repair: extras.repair,
     };
     let mut report = evaluate(
         dataset,
@@ -131,6 +135,7 @@ pub fn write_report_folder(
         md.push_str(&conformal_markdown(c));
         md.push('\n');
     }
+    md.push_str(&repair_markdown(&report.repair));
     md.push_str(&risk_gate_markdown(&report.risk_gate));
     if let Some(t) = &report.runtime {
         md.push_str(&runtime_markdown(t));

@@ -9,6 +9,7 @@ pub mod folder;
 pub mod plots;
 pub mod protocol;
 pub mod records;
+pub mod repair;
 pub mod report;
 pub mod risk_gate;
 pub mod runtime;

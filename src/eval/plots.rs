@@ -1095,6 +1095,7 @@ mod tests {
             accuracy: Vec::new(),
             sample_efficiency: Vec::new(),
             risk_gate: Vec::new(),
+            repair: Vec::new(),
         }
     }
 

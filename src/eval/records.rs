@@ -97,6 +97,18 @@ impl Record {
         full_features(&parts.input(model_keypoints_mm), self.render.as_ref()?).ok()
     }
 
+    /// The render-free features with `pose` in place of the record's own (a repair
+    /// hypothesis), when the record has keypoints.
+    pub fn features_at(
+        &self,
+        model_keypoints_mm: &[Vector3<f64>],
+        pose: &Pose,
+    ) -> Option<Vec<f64>> {
+        let mut parts = self.feature_parts()?;
+        parts.pose = *pose;
+        render_free(&parts.input(model_keypoints_mm)).ok()
+    }
+
     /// The translation detector's features: render-free, then
     /// [`crate::features::translation_features`] (box and keypoint spread against the model's
     /// projection at the pose), when the record has a pose.

@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
 use super::records::Record;
+use super::repair::{assess as assess_repair, RepairRow, RepairSettings};
 use super::risk_gate::{assess, RiskGateRow, RISK_TARGETS};
 use super::translation::{TranslationLabels, TranslationTruth};
 use crate::conformal::PoseSpread;
@@ -154,6 +155,9 @@ pub struct Report {
     /// chosen on the calibration split, achieved risk and coverage on the test folds.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub risk_gate: Vec<RiskGateRow>,
+    /// Repair of Meta Pose's flagged poses per τ (all objects).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub repair: Vec<RepairRow>,
 }
 
 /// The protocol block of `report.json`.
@@ -243,6 +247,8 @@ pub struct Assessments<'a> {
     pub risk_gate: Option<(&'a [Record], f64)>,
     /// The objects' geometry for the translation-failure rows.
     pub translation: Option<&'a TranslationTruth>,
+    /// Repair flagged poses as the pipeline's PnP would (`Report::repair`).
+    pub repair: Option<RepairSettings>,
 }
 
 /// Runs the protocol over the records for every method, τ and label variant; fills each
@@ -279,6 +285,7 @@ pub fn evaluate(
     }
     let mut results = Vec::new();
     let mut risk_gate = Vec::new();
+    let mut repair = Vec::new();
     for &tau in &settings.taus_deg {
         for method in Method::ALL {
             for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
@@ -322,6 +329,19 @@ pub fn evaluate(
                             records[i].p_fail.insert(key.clone(), s / n as f64);
                         }
                     }
+                }
+                if let (Some(settings), Method::MetaPose, false) =
+                    (&assessments.repair, method, sym)
+                {
+                    repair.push(assess_repair(
+                        records,
+                        &samples,
+                        &owner,
+                        &out,
+                        model_keypoints,
+                        tau,
+                        settings,
+                    ));
                 }
                 if let (Some((cal, confidence)), Method::MetaPose, false) =
                     (assessments.risk_gate, method, sym)
@@ -395,6 +415,7 @@ pub fn evaluate(
         accuracy: Vec::new(),
         sample_efficiency: Vec::new(),
         risk_gate,
+        repair,
     }
 }
 

@@ -15,12 +15,13 @@ use crate::eval::cache::{CacheKey, Lookup, Miss, RecordsCache};
 use crate::eval::conformal::{annotate, calibrate, CropScale};
 use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, ReportExtras};
 use crate::eval::records::{Record, RecordsError};
+use crate::eval::repair::RepairSettings;
 use crate::eval::report::{ProtocolSettings, Report};
 use crate::eval::runtime::runtime_table;
 use crate::eval::translation::TranslationTruth;
 use crate::keypoints::NetworkError;
 use crate::mesh::Mesh;
-use crate::pipeline::Pipeline;
+use crate::pipeline::{Pipeline, PnpWeights};
 
 /// What to evaluate and how (the pipeline's own settings are the pipeline's).
 #[derive(Debug, Clone)]
@@ -59,6 +60,8 @@ pub struct EvalConfig {
     /// diameter, and ADD(-S) above 0.1·d; meshes from `<dataset>/models`); `None`: leave them
     /// out.
     pub translation_share: Option<f64>,
+    /// Repair Meta Pose's flagged poses in the report (`Report::repair`).
+    pub repair: bool,
     /// Assess the risk gate on the calibration split with this confidence
     /// (`Report::risk_gate`; `None`: leave it out).
     pub risk_gate: Option<f64>,
@@ -209,6 +212,14 @@ pub fn run(
     }
     if let Some(share) = config.translation_share {
         extras.translation = Some(translation_truth(&config.dataset.join("models"), share)?);
+    }
+    if config.repair {
+        let c = pipeline.config();
+        extras.repair = Some(RepairSettings {
+            min_confidence: c.min_confidence,
+            confidence_weights: c.pnp_weights == PnpWeights::Confidence,
+            pnp: c.pnp,
+        });
     }
     extras.runtime = runtime_table(&records);
     let settings = ProtocolSettings {
