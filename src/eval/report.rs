@@ -254,8 +254,9 @@ pub struct Assessments<'a> {
 /// Runs the protocol over the records for every method, τ and label variant; fills each
 /// record's `fold` and `p_fail` (the mean over the k − 1 detectors that tested it, geodesic
 /// labels) and returns the report. With `assessments`, also the risk gate of Meta Pose at
-/// [`RISK_TARGETS`] (`Report::risk_gate`) and the translation-failure rows (method
-/// `metapose-translation`, labels `translation` and `add`, `tau_deg` null).
+/// [`RISK_TARGETS`] (`Report::risk_gate`), the repair (`Report::repair`) and the
+/// translation-failure rows (method `metapose-translation`, and `metapose` on the same labels
+/// for comparison; labels `translation` and `add`, `tau_deg` null).
 pub fn evaluate(
     dataset: &str,
     records: &mut [Record],
@@ -365,8 +366,12 @@ pub fn evaluate(
         }
     }
     if let Some(truth) = assessments.translation {
-        let method = Method::MetaPoseTranslation;
-        for labels in TranslationLabels::ALL {
+        // Meta Pose's rotation features on the same labels show what the translation
+        // features add.
+        for (method, labels) in [Method::MetaPoseTranslation, Method::MetaPose]
+            .into_iter()
+            .flat_map(|m| TranslationLabels::ALL.map(|l| (m, l)))
+        {
             let s = method_samples(
                 method,
                 records,
