@@ -120,13 +120,7 @@ impl Calibration {
     /// The probabilities and labels, sorted by probability (rows the detector cannot score
     /// are left out).
     pub fn new(source: &str, p_fail: &[f64], failed: &[bool]) -> Self {
-        let mut pairs: Vec<(f64, bool)> = p_fail
-            .iter()
-            .zip(failed)
-            .filter(|(p, _)| p.is_finite())
-            .map(|(&p, &f)| (p, f))
-            .collect();
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let pairs = risk::sorted_by_probability(p_fail, failed);
         Self {
             source: source.to_string(),
             p_fail: pairs.iter().map(|p| p.0).collect(),

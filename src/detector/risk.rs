@@ -94,12 +94,9 @@ pub fn min_accepted(target: RiskTarget) -> usize {
     n
 }
 
-/// Chooses the gate's threshold from calibration probabilities `p_fail` and their failure
-/// labels (pairs with a non-finite probability are left out). Candidate thresholds lie between
-/// consecutive distinct probabilities (accepting the lowest j), 1 above the highest; they are
-/// tested from the strictest that accepts at least [`min_accepted`] poses upwards, and the last
-/// one before the first failed test is kept.
-pub fn choose_threshold(p_fail: &[f64], failed: &[bool], target: RiskTarget) -> GateChoice {
+/// The (probability, failed) pairs with a finite probability, in ascending order of probability
+/// (successes before failures at equal probability).
+pub fn sorted_by_probability(p_fail: &[f64], failed: &[bool]) -> Vec<(f64, bool)> {
     let mut pairs: Vec<(f64, bool)> = p_fail
         .iter()
         .zip(failed)
@@ -107,6 +104,16 @@ pub fn choose_threshold(p_fail: &[f64], failed: &[bool], target: RiskTarget) -> 
         .map(|(&p, &f)| (p, f))
         .collect();
     pairs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    pairs
+}
+
+/// Chooses the gate's threshold from calibration probabilities `p_fail` and their failure
+/// labels (pairs with a non-finite probability are left out). Candidate thresholds lie between
+/// consecutive distinct probabilities (accepting the lowest j), 1 above the highest; they are
+/// tested from the strictest that accepts at least [`min_accepted`] poses upwards, and the last
+/// one before the first failed test is kept.
+pub fn choose_threshold(p_fail: &[f64], failed: &[bool], target: RiskTarget) -> GateChoice {
+    let pairs = sorted_by_probability(p_fail, failed);
     let n = pairs.len();
     let m0 = min_accepted(target);
     let mut choice = GateChoice {

@@ -432,6 +432,19 @@ fn pct(mean: f64, std: f64) -> String {
     }
 }
 
+/// A row's failure rate, Acc, F1, AUROC, AUPRC and ECE cells (%, mean ± std over folds).
+fn metric_cells(row: &ResultRow) -> String {
+    format!(
+        "{:.1} | {} | {} | {} | {} | {}",
+        100.0 * row.failure_rate,
+        pct(row.accuracy.mean, row.accuracy.std),
+        pct(row.f1.mean, row.f1.std),
+        pct(row.auroc.mean, row.auroc.std),
+        pct(row.auprc.mean, row.auprc.std),
+        pct(row.ece.mean, row.ece.std),
+    )
+}
+
 /// `report.md`: the paper's table layout (Acc / F1 / AUROC / AUPRC, mean ± std in %, per
 /// method and τ), pooled and averaged over objects, then per object, then ECE.
 pub fn markdown(report: &Report) -> String {
@@ -461,16 +474,11 @@ pub fn markdown(report: &Report) -> String {
             }
             let _ = writeln!(
                 md,
-                "| {}° | {} | {} | {:.1} | {} | {} | {} | {} | {} |",
+                "| {}° | {} | {} | {} |",
                 row.tau_deg,
                 row.method,
                 row.object,
-                100.0 * row.failure_rate,
-                pct(row.accuracy.mean, row.accuracy.std),
-                pct(row.f1.mean, row.f1.std),
-                pct(row.auroc.mean, row.auroc.std),
-                pct(row.auprc.mean, row.auprc.std),
-                pct(row.ece.mean, row.ece.std),
+                metric_cells(row)
             );
         }
         let _ = writeln!(md, "\n### Per object (AUROC / AUPRC)\n");
@@ -535,15 +543,10 @@ fn translation_markdown(report: &Report) -> String {
         };
         let _ = writeln!(
             md,
-            "| {failure} | {} | {} | {:.1} | {} | {} | {} | {} | {} |",
+            "| {failure} | {} | {} | {} |",
             row.method,
             row.object,
-            100.0 * row.failure_rate,
-            pct(row.accuracy.mean, row.accuracy.std),
-            pct(row.f1.mean, row.f1.std),
-            pct(row.auroc.mean, row.auroc.std),
-            pct(row.auprc.mean, row.auprc.std),
-            pct(row.ece.mean, row.ece.std),
+            metric_cells(row)
         );
     }
     md.push('\n');

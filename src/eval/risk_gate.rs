@@ -8,7 +8,8 @@ use std::fmt::Write as _;
 use serde::Serialize;
 
 use super::protocol::{ObjectSamples, ProtocolOutcome};
-use crate::detector::risk::{choose_threshold, RiskTarget};
+use crate::detector::risk::RiskTarget;
+use crate::detector::Calibration;
 
 /// The target risks the report assesses.
 pub const RISK_TARGETS: [f64; 4] = [0.01, 0.02, 0.05, 0.10];
@@ -87,29 +88,40 @@ pub fn assess(
     targets: &[f64],
     confidence: f64,
 ) -> Vec<RiskGateRow> {
+    // Each fold's detector scores the object's calibration poses once, for every target.
+    let scored: BTreeMap<&str, Vec<Option<Calibration>>> = outcome
+        .predictions
+        .iter()
+        .map(|(object, preds)| {
+            let cal = calibration.get(object);
+            let detectors = outcome.detectors.get(object);
+            let per_fold = (0..preds.len())
+                .map(|fold| {
+                    let det = detectors?.get(fold)?.as_ref()?;
+                    let cal = cal?;
+                    let p: Vec<f64> = cal
+                        .rows
+                        .iter()
+                        .map(|r| det.probability(r).unwrap_or(f64::NAN))
+                        .collect();
+                    Some(Calibration::new("calibration split", &p, &cal.labels))
+                })
+                .collect();
+            (object.as_str(), per_fold)
+        })
+        .collect();
     let mut rows = Vec::new();
     for &risk in targets {
         let target = RiskTarget { risk, confidence };
         let mut all = Tally::default();
         for (object, preds) in &outcome.predictions {
-            let mut t = Tally::default();
-            let cal = calibration.get(object);
-            t.calibration_n = cal.map_or(0, |c| c.labels.len());
-            let detectors = outcome.detectors.get(object);
-            for (fold, fp) in preds.iter().enumerate() {
+            let mut t = Tally {
+                calibration_n: calibration.get(object).map_or(0, |c| c.labels.len()),
+                ..Tally::default()
+            };
+            for (fp, cal) in preds.iter().zip(&scored[object.as_str()]) {
                 t.tested += fp.p_fail.len();
-                let (Some(det), Some(cal)) = (
-                    detectors.and_then(|d| d.get(fold)).and_then(Option::as_ref),
-                    cal,
-                ) else {
-                    continue;
-                };
-                let p: Vec<f64> = cal
-                    .rows
-                    .iter()
-                    .map(|r| det.probability(r).unwrap_or(f64::NAN))
-                    .collect();
-                let Some(lambda) = choose_threshold(&p, &cal.labels, target).threshold else {
+                let Some(lambda) = cal.as_ref().and_then(|c| c.gate(target).threshold) else {
                     continue;
                 };
                 t.certified_folds += 1;
