@@ -27,6 +27,15 @@ metapose:
     # an object that cannot be certified accepts nothing. 0 = off.
     gate_risk: 0.0
     gate_confidence: 0.95
+    # Translation: for objects whose detector file has a translation detector
+    # (train-detectors --models-info), the verdict also needs it to accept the pose.
+    gate_translation: true
+    # Repair of flagged poses: off, or geometric (PnP without the least consistent keypoints,
+    # each hypothesis scored by the same detector; render-free detectors only). A hypothesis
+    # replaces the flagged pose only if its failure probability is below the threshold and at
+    # most repair_max_ratio times the flagged pose's; PoseFailure then carries both poses.
+    repair: "off"
+    repair_max_ratio: 0.5
     # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
     image_transport: raw
     # Frame matching: image ↔ detections within slop_ms; camera info within max age.

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The shipped failure detectors: config/detectors (Meta Pose) and config/detectors-full (Meta
 # Pose-Full), trained on the testbed's val split and calibrated for the risk gate (`gate_risk`)
-# on its calib split. Neither split is the test split nor the demo bag's.
+# on its calib split; each object's file also holds its translation detector (translation error
+# above 10 % of the diameter). Neither split is the test split nor the demo bag's.
 #   launch-free-scripts/detectors.sh          # DATA=/tmp/testbed, made when missing
 # Takes about 10 minutes on 2 CPU cores (two evaluations with Meta Pose-Full on lavapipe).
 set -euo pipefail
@@ -18,6 +19,6 @@ for split in val calib; do
     --full --no-risk-gate > /dev/null
 done
 "$M" train-detectors --records "$WORK/val/records.jsonl" --calibration "$WORK/calib/records.jsonl" \
-  --out config/detectors
+  --models-info "$DATA/models/models_info.json" --out config/detectors
 "$M" train-detectors --records "$WORK/val/records.jsonl" --calibration "$WORK/calib/records.jsonl" \
-  --method metapose-full --out config/detectors-full
+  --models-info "$DATA/models/models_info.json" --method metapose-full --out config/detectors-full

@@ -20,3 +20,14 @@ string status                   # "ok" or the reason: no_detector, too_few_keypo
 string reason                   # human-readable detail of a non-ok status ("" when ok)
 uint32 keypoints_used           # keypoints above the confidence threshold given to PnP
 uint32 inliers                  # PnP inliers among them
+
+# Translation failures (objects whose detectors include a translation detector, else NaN).
+# With gate_translation the verdict is ACCEPTED only when both detectors accept.
+float64 translation_failure_probability  # P(translation error > share of the diameter)
+float64 translation_threshold            # that detector's decision threshold
+# Repair (parameter repair): when repaired is true, pose, failure_probability and inliers are
+# the repair's and the flagged PnP pose is kept here; otherwise these equal pose and
+# failure_probability.
+bool repaired
+geometry_msgs/Pose original_pose         # PnP pose on all keypoints used, metres
+float64 original_failure_probability     # its P(rotation error > tau_deg); NaN when unscored

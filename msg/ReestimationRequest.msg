@@ -8,4 +8,6 @@ vision_msgs/BoundingBox2D bbox   # where the object was seen, pixels
 bool pose_valid
 geometry_msgs/Pose rejected_pose # the pose that was rejected, metres (identity if none)
 float64 failure_probability      # NaN when unscored
-string reason                    # "predicted_failure" or the status of an unscored object
+string reason                    # "predicted_failure" (rotation), "predicted_translation_failure"
+                                 # (only the translation detector rejected it) or the status of
+                                 # an unscored object

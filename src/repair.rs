@@ -6,6 +6,11 @@
 //! Hypotheses, for the keypoints PnP used (weight > 0): every subset that leaves one of them
 //! out, and the one that leaves out the two with the largest reprojection residual at the
 //! flagged pose (`d_repr` without the t_z factor). Each is solved by the same RANSAC PnP.
+//!
+//! A hypothesis replaces the flagged pose only when the detector is clearly more confident in
+//! it ([`Acceptance`]): below the threshold in force, and at most `max_ratio` times the flagged
+//! pose's failure probability. Without the ratio, hypotheses that just cross the threshold
+//! turn a success into a failure about half as often as they repair one.
 
 use nalgebra::{Point2, Vector3};
 
@@ -20,7 +25,44 @@ pub struct Hypothesis {
     pub pose: Pose,
     /// Indices of the left-out keypoints, ascending.
     pub left_out: Vec<usize>,
+    /// Indices of that PnP's inliers.
+    pub inliers: Vec<usize>,
 }
+
+/// Whether the pipeline repairs flagged poses (`repair` parameter).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RepairMode {
+    /// Flagged poses stay as they are.
+    #[default]
+    Off,
+    /// PnP on keypoint subsets ([`hypotheses`]), scored by the same detector.
+    Geometric,
+}
+
+impl std::str::FromStr for RepairMode {
+    type Err = String;
+    /// `off` or `geometric`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "off" => Ok(RepairMode::Off),
+            "geometric" => Ok(RepairMode::Geometric),
+            "recrop" => Err("repair \"recrop\" (a network pass on a re-centred crop) is not built; expected off or geometric".into()),
+            _ => Err(format!("repair {s:?}: expected off or geometric")),
+        }
+    }
+}
+
+/// When a hypothesis may replace a flagged pose.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Acceptance {
+    /// The detector's threshold in force: the hypothesis must score below it.
+    pub threshold: f64,
+    /// And at most this multiple of the flagged pose's failure probability (in (0, 1]).
+    pub max_ratio: f64,
+}
+
+/// The default [`Acceptance::max_ratio`]: the replacement must halve the failure probability.
+pub const DEFAULT_MAX_RATIO: f64 = 0.5;
 
 /// The alternative poses for a flagged `pose` solved from `image_points_px` (undistorted) and
 /// `weights` (0 = not used). Subsets with fewer than 5 used keypoints, and subsets PnP cannot
@@ -71,24 +113,27 @@ pub fn hypotheses(
             Some(Hypothesis {
                 pose: sol.pose,
                 left_out,
+                inliers: sol.inliers,
             })
         })
         .collect()
 }
 
-/// The hypothesis with the lowest score (a failure probability) if it is below `threshold`,
-/// with its score; hypotheses whose score is not finite are passed over.
-pub fn best_below(
+/// The hypothesis with the lowest score (a failure probability), with its score, if
+/// `acceptance` lets it replace a flagged pose whose score is `flagged_p`; hypotheses whose
+/// score is not finite are passed over.
+pub fn best_accepted(
     hypotheses: &[Hypothesis],
     score: impl Fn(&Pose) -> f64,
-    threshold: f64,
+    flagged_p: f64,
+    acceptance: Acceptance,
 ) -> Option<(&Hypothesis, f64)> {
     hypotheses
         .iter()
         .map(|h| (h, score(&h.pose)))
         .filter(|(_, p)| p.is_finite())
         .min_by(|a, b| a.1.total_cmp(&b.1))
-        .filter(|(_, p)| *p < threshold)
+        .filter(|(_, p)| *p < acceptance.threshold && *p <= acceptance.max_ratio * flagged_p)
 }
 
 #[cfg(test)]
@@ -146,11 +191,19 @@ mod tests {
         assert_eq!(hyps.len(), 9);
         let without_5 = hyps.iter().find(|h| h.left_out == [5]).unwrap();
         assert!(rotation_error_deg(&without_5.pose.rotation, &truth.rotation) < 1e-6);
-        // A score that knows the truth picks it; nothing below the threshold picks nothing.
+        assert!(!without_5.inliers.contains(&5));
+        // A score that knows the truth picks it; nothing below the threshold picks nothing,
+        // nor a best score above max_ratio times the flagged pose's.
         let err = |p: &Pose| rotation_error_deg(&p.rotation, &truth.rotation);
-        let (best, e) = best_below(&hyps, err, 1.0).unwrap();
+        let accept = |threshold, max_ratio| Acceptance {
+            threshold,
+            max_ratio,
+        };
+        let (best, e) = best_accepted(&hyps, err, 2.0, accept(1.0, 0.5)).unwrap();
         assert!(best.left_out.contains(&5) && e < 1e-6);
-        assert!(best_below(&hyps, |_| 0.9, 0.5).is_none());
+        assert!(best_accepted(&hyps, |_| 0.9, 1.0, accept(0.5, 1.0)).is_none());
+        assert!(best_accepted(&hyps, |_| 0.3, 0.8, accept(0.5, 0.5)).is_some());
+        assert!(best_accepted(&hyps, |_| 0.3, 0.5, accept(0.5, 0.5)).is_none());
         // Too few used keypoints: no hypotheses.
         let few = [1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0];
         assert!(hypotheses(&k, &model, &px, &few, &flagged, &params).is_empty());

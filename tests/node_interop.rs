@@ -224,6 +224,30 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
             );
             assert!(same(f(&o["threshold"]), x.threshold));
             assert!(same(f(&o["tau_deg"]), x.tau_deg));
+            assert_eq!(o["repaired"], x.repaired);
+            for (name, v) in [
+                (
+                    "translation_failure_probability",
+                    x.translation_failure_probability,
+                ),
+                ("translation_threshold", x.translation_threshold),
+                (
+                    "original_failure_probability",
+                    x.original_failure_probability,
+                ),
+            ] {
+                assert!(same(f(&o[name]), v), "{name}: {o} vs {x:?}");
+            }
+            let original: Vec<f64> = o["original_pose"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(f)
+                .collect();
+            assert!(original
+                .iter()
+                .zip(pose_vec(&x.original_pose))
+                .all(|(a, b)| same(*a, b)));
             let pose: Vec<f64> = o["pose"].as_array().unwrap().iter().map(f).collect();
             assert!(
                 pose.iter().zip(pose_vec(&x.pose)).all(|(a, b)| same(*a, b)),

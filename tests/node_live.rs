@@ -19,7 +19,7 @@ use metapose::bag::{BagOptions, BagReader, BagWriter};
 use metapose::detector::risk::RiskTarget;
 use metapose::detector::DetectorFile;
 use metapose::ros::msgs::builtin_interfaces::Time;
-use metapose::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
+use metapose::ros::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use metapose::ros::msgs::std_msgs::Header;
 use metapose::ros::msgs::vision_msgs::{BoundingBox2D, Detection2DArray, Detection3DArray};
@@ -127,10 +127,11 @@ fn node_fed_by_bag_play_answers_like_replay() {
     node_answers_like_replay("node-e2e", &[], &[], "0.5");
 }
 
-/// With the risk gate on, node and replay agree, and every scored object's threshold is the one
-/// its shipped detector's calibration certifies (0 where nothing is certified).
+/// With the risk gate and repair on, node and replay agree, and every scored object's
+/// threshold is the one its shipped detector's calibration certifies (0 where nothing is
+/// certified).
 #[test]
-fn node_with_the_risk_gate_answers_like_replay_with_it() {
+fn node_with_the_risk_gate_and_repair_answers_like_replay_with_them() {
     let live = node_answers_like_replay(
         "node-gate",
         &[
@@ -140,6 +141,8 @@ fn node_with_the_risk_gate_answers_like_replay_with_it() {
             "gate_confidence:=0.9",
             "-p",
             "tau_deg:=10.0",
+            "-p",
+            "repair:=geometric",
         ],
         &[
             "--gate-risk",
@@ -148,6 +151,8 @@ fn node_with_the_risk_gate_answers_like_replay_with_it() {
             "0.9",
             "--tau-deg",
             "10",
+            "--repair",
+            "geometric",
         ],
         "0.5",
     );
@@ -180,6 +185,40 @@ fn node_with_the_risk_gate_answers_like_replay_with_it() {
         }
     }
     assert!(checked > 100, "{checked} scored objects");
+}
+
+/// With repair on, node and replay agree; each repaired object carries its flagged PnP pose
+/// and a replacement the detector trusts at least twice as much.
+#[test]
+fn node_with_repair_answers_like_replay_with_it() {
+    let live = node_answers_like_replay(
+        "node-repair",
+        &["-p", "repair:=geometric", "-p", "tau_deg:=10.0"],
+        &["--repair", "geometric", "--tau-deg", "10"],
+        "0.5",
+    );
+    let objects: Vec<_> = live
+        .values()
+        .flat_map(|arrays| arrays.iter().flat_map(|a| &a.objects))
+        .collect();
+    let repaired: Vec<_> = objects.iter().filter(|f| f.repaired).collect();
+    assert!(!repaired.is_empty(), "no object repaired");
+    for f in &repaired {
+        // Accepted, unless the translation detector rejects the repaired pose.
+        assert!(
+            f.verdict == PoseFailure::ACCEPTED
+                || (f.verdict == PoseFailure::REJECTED
+                    && f.translation_failure_probability >= f.translation_threshold),
+            "{f:?}"
+        );
+        assert!(f.failure_probability < f.threshold, "{f:?}");
+        assert!(f.original_failure_probability >= f.threshold, "{f:?}");
+        assert!(f.failure_probability <= 0.5 * f.original_failure_probability);
+        assert_ne!(f.original_pose, f.pose);
+    }
+    for f in objects.iter().filter(|f| !f.repaired && f.pose_valid) {
+        assert_eq!(f.original_pose, f.pose);
+    }
 }
 
 /// Meta Pose-Full (render + network on the render + masks) in the node gives what

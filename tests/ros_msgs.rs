@@ -200,6 +200,11 @@ fn metapose_messages_match_their_definitions() {
             reason: String::new(),
             keypoints_used: 7,
             inliers: 6,
+            translation_failure_probability: 0.125,
+            translation_threshold: 0.25,
+            repaired: true,
+            original_pose: pose(2.0),
+            original_failure_probability: 0.875,
         }],
         latency_ms: 12.5,
     });

@@ -88,6 +88,17 @@ pub struct Args {
     /// default 0.95).
     #[arg(long)]
     gate_confidence: Option<f64>,
+    /// Repair of flagged poses: off or geometric (the node's `repair`; default off).
+    #[arg(long)]
+    repair: Option<String>,
+    /// A repair hypothesis must score at most this multiple of the flagged pose's failure
+    /// probability (the node's `repair_max_ratio`; default 0.5).
+    #[arg(long)]
+    repair_max_ratio: Option<f64>,
+    /// Verdicts on the rotation detector alone, even where a translation detector exists
+    /// (the node's `gate_translation: false`).
+    #[arg(long)]
+    no_gate_translation: bool,
     /// Folder of the objects' meshes `obj_<id:06>.ply` for `--full` (the node's `meshes`;
     /// default models).
     #[arg(long)]
@@ -132,6 +143,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Override::of("gate_policy", "--gate-policy", args.gate_policy.clone()),
             Override::of("gate_risk", "--gate-risk", args.gate_risk),
             Override::of("gate_confidence", "--gate-confidence", args.gate_confidence),
+            Override::of("repair", "--repair", args.repair.clone()),
+            Override::of(
+                "repair_max_ratio",
+                "--repair-max-ratio",
+                args.repair_max_ratio,
+            ),
+            Override::of(
+                "gate_translation",
+                "--no-gate-translation",
+                args.no_gate_translation.then_some(false),
+            ),
             Override::path("meshes", "--meshes", &args.meshes),
             Override::of("masks", "--masks", args.masks.then_some(true)),
         ]

@@ -1,11 +1,13 @@
 //! `metapose train-detectors`: trains the Meta Pose failure detector of every object at every τ
 //! on the records of an evaluation (`records.jsonl` of `metapose eval`) and writes
-//! `<out>/<object>.yaml`, the files the node and the replay load.
+//! `<out>/<object>.yaml`, the files the node and the replay load; with `--models-info`, also
+//! each object's translation detector.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use metapose::detector::{Detector, DetectorFile, TrainingInfo};
+use metapose::bop::read_models_info;
+use metapose::detector::{Detector, DetectorFile, TrainingInfo, TranslationDetector};
 use metapose::eval::records::{read_records, Record};
 use metapose::eval::report::Method;
 use metapose::keypoints::ModelCard;
@@ -39,6 +41,14 @@ pub struct Args {
     /// the node loads these with `full: true`).
     #[arg(long, default_value = "metapose")]
     method: String,
+    /// BOP `models_info.json` of the objects (their diameters): also train each object's
+    /// translation detector, labelled by the translation error against
+    /// `--translation-share` · diameter (the node's verdict then needs it to pass as well).
+    #[arg(long)]
+    models_info: Option<PathBuf>,
+    /// The translation detector's label: translation error above this share of the diameter.
+    #[arg(long, default_value_t = 0.1)]
+    translation_share: f64,
 }
 
 /// Trains and writes the detectors.
@@ -56,6 +66,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(path) => read_records(path)?,
         None => Vec::new(),
     };
+    if !(args.translation_share > 0.0 && args.translation_share.is_finite()) {
+        anyhow::bail!(
+            "--translation-share must be > 0, got {}",
+            args.translation_share
+        );
+    }
+    let infos = match &args.models_info {
+        Some(path) => Some(read_models_info(path)?),
+        None => None,
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     for obj in &card.objects {
@@ -69,6 +89,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let mut file = DetectorFile {
             object: obj.name.clone(),
             detectors: Vec::new(),
+            translation: None,
         };
         for &tau in &args.tau {
             let x: Vec<Vec<f64>> = rows.iter().map(|(f, _)| f.clone()).collect();
@@ -98,6 +119,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         }
+        if let Some(infos) = &infos {
+            match infos.get(&obj.id) {
+                Some(info) => {
+                    file.translation =
+                        translation_detector(&args, &records, &calibration, obj, info.diameter);
+                }
+                None => tracing::warn!(
+                    object = obj.name,
+                    "not in models_info: no translation detector"
+                ),
+            }
+        }
         let path = args.out.join(format!("{}.yaml", obj.name));
         file.save(&path)?;
         println!(
@@ -110,6 +143,52 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The translation detector of one object (`None`, logged, when it cannot be trained).
+fn translation_detector(
+    args: &Args,
+    records: &[Record],
+    calibration: &[Record],
+    obj: &metapose::keypoints::CardObject,
+    diameter_mm: f64,
+) -> Option<TranslationDetector> {
+    let model = obj.keypoints();
+    let limit_mm = args.translation_share * diameter_mm;
+    let rows = |records: &[Record]| -> (Vec<Vec<f64>>, Vec<bool>) {
+        records
+            .iter()
+            .filter(|r| r.obj_id == obj.id)
+            .filter_map(|r| Some((r.translation_features(&model)?, r.trans_err_mm? > limit_mm)))
+            .unzip()
+    };
+    let (x, y) = rows(records);
+    let info = TrainingInfo {
+        dataset: args.records.display().to_string(),
+        split: format!(
+            "all records, translation error > {} · diameter",
+            args.translation_share
+        ),
+        samples: y.len(),
+        failures: y.iter().filter(|&&l| l).count(),
+    };
+    let columns = Method::MetaPoseTranslation.columns(model.len());
+    let mut detector = match Detector::train(&obj.name, 0.0, columns, &x, &y, info) {
+        Ok(d) => d,
+        Err(e) => {
+            tracing::warn!(object = obj.name, error = %e, "translation detector not trained");
+            return None;
+        }
+    };
+    if let Some(path) = &args.calibration {
+        let (x, y) = rows(calibration);
+        detector.calibrate(&path.display().to_string(), &x, &y);
+    }
+    Some(TranslationDetector {
+        share_of_diameter: args.translation_share,
+        diameter_mm,
+        detector,
+    })
 }
 
 /// The feature rows of one object's posed records, with the rotation error each is labelled

@@ -349,13 +349,30 @@ impl Detector {
     }
 }
 
-/// The detectors of one object, one per τ: the content of `config/detectors/<object>.yaml`.
+/// A failure detector for the translation (not in the paper): the probability that
+/// ‖t̂ − t‖ exceeds `share_of_diameter` · `diameter_mm`, from the render-free features followed
+/// by [`crate::features::translation_features`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TranslationDetector {
+    /// The failure label: translation error above this share of the object's diameter.
+    pub share_of_diameter: f64,
+    /// The object's diameter, mm (BOP `models_info.json`).
+    pub diameter_mm: f64,
+    /// The logistic regression and its t* (its `tau_deg` is 0: the label is the translation's).
+    pub detector: Detector,
+}
+
+/// The detectors of one object, one per τ and an optional translation detector: the content
+/// of `config/detectors/<object>.yaml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DetectorFile {
     /// Object name.
     pub object: String,
-    /// One detector per τ.
+    /// One rotation detector per τ.
     pub detectors: Vec<Detector>,
+    /// The translation detector, when trained (`train-detectors --models-info`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translation: Option<TranslationDetector>,
 }
 
 impl DetectorFile {
@@ -387,7 +404,8 @@ impl DetectorFile {
             path: path.display().to_string(),
             message: e.to_string(),
         })?;
-        for d in &file.detectors {
+        let translation = file.translation.as_ref().map(|t| &t.detector);
+        for d in file.detectors.iter().chain(translation) {
             let k = d.feature_names.len();
             if d.mean.len() != k || d.scale.len() != k || d.weights.len() != k {
                 return Err(DetectorError::Format {
@@ -454,13 +472,28 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("metapose-det-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("cat.yaml");
-        let file = DetectorFile {
+        let mut file = DetectorFile {
             object: "cat".into(),
             detectors: vec![d.clone()],
+            translation: None,
         };
         file.save(&path).unwrap();
         let back = DetectorFile::load(&path).unwrap();
         assert_eq!(back, file);
+        // A file without a translation detector says nothing of one; one with it keeps it.
+        assert!(!std::fs::read_to_string(&path)
+            .unwrap()
+            .contains("translation"));
+        file.translation = Some(TranslationDetector {
+            share_of_diameter: 0.1,
+            diameter_mm: 120.0,
+            detector: Detector {
+                tau_deg: 0.0,
+                ..d.clone()
+            },
+        });
+        file.save(&path).unwrap();
+        assert_eq!(DetectorFile::load(&path).unwrap(), file);
         assert_eq!(
             back.for_tau(5.0, &path)
                 .unwrap()

@@ -1,7 +1,7 @@
 //! Repair under the protocol: each posed detection is scored by a detector trained on another
 //! fold than its own (it never saw the detection's label); when that detector flags it,
-//! [`crate::repair`]'s hypotheses are scored by the same detector and the best one below its
-//! threshold replaces the pose. Counts how many failures became successes and the reverse.
+//! [`crate::repair`]'s hypotheses are scored by the same detector and the best one it accepts
+//! ([`crate::repair::Acceptance`], the pipeline's rule) replaces the pose. Counts how many failures became successes and the reverse.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -14,7 +14,7 @@ use super::records::Record;
 use crate::camera::Intrinsics;
 use crate::geometry::rotation_error_deg;
 use crate::pnp::PnpParams;
-use crate::repair::{best_below, hypotheses};
+use crate::repair::{best_accepted, hypotheses, Acceptance};
 
 /// PnP as the pipeline ran it, for re-solving from a record's keypoints.
 #[derive(Debug, Clone, Copy)]
@@ -25,6 +25,8 @@ pub struct RepairSettings {
     pub confidence_weights: bool,
     /// RANSAC settings.
     pub pnp: PnpParams,
+    /// A hypothesis must score at most this multiple of the flagged pose's probability.
+    pub max_ratio: f64,
 }
 
 /// Repair at one τ over every object (`object: "all"`).
@@ -92,7 +94,7 @@ pub fn assess(
             if det.is_failure(p) {
                 flagged += 1;
                 let t0 = Instant::now();
-                if let Some(e) = repaired_error(r, &pose, model_keypoints, det, settings) {
+                if let Some(e) = repaired_error(r, &pose, p, model_keypoints, det, settings) {
                     new_err = e;
                     replaced += 1;
                 }
@@ -122,6 +124,7 @@ pub fn assess(
 fn repaired_error(
     r: &Record,
     pose: &crate::geometry::Pose,
+    flagged_p: f64,
     model_keypoints: &BTreeMap<u32, (String, Vec<Vector3<f64>>)>,
     det: &crate::detector::Detector,
     settings: &RepairSettings,
@@ -150,7 +153,11 @@ fn repaired_error(
             .and_then(|f| det.probability(&f).ok())
             .unwrap_or(f64::NAN)
     };
-    let (best, _) = best_below(&hyps, score, det.threshold)?;
+    let acceptance = Acceptance {
+        threshold: det.threshold,
+        max_ratio: settings.max_ratio,
+    };
+    let (best, _) = best_accepted(&hyps, score, flagged_p, acceptance)?;
     Some(rotation_error_deg(
         &best.pose.rotation,
         &Matrix3::from_row_slice(&r.r_gt),

@@ -16,6 +16,7 @@ use crate::frontend::convert::{GatePolicy, OutputSettings};
 use crate::keypoints::{KeypointNetwork, NetworkError};
 use crate::pipeline::{GateDecision, Pipeline, PipelineConfig, PnpWeights};
 use crate::pnp::PnpParams;
+use crate::repair::RepairMode;
 use crate::sync::SyncConfig;
 
 /// The node's parameters that only a live node uses (transport, QoS, publishing); an offline
@@ -68,6 +69,9 @@ pub enum LoadError {
         /// The object named.
         object: String,
     },
+    /// Repair scores its hypotheses with render-free detectors only.
+    #[error("parameter repair: {0:?} needs render-free detectors (full: false)")]
+    RepairWithFull(RepairMode),
     /// Meta Pose-Full's renderer could not be set up.
     #[error("parameter full: {0} (a renderer needs a GPU or lavapipe: launch-free-scripts/env-render.sh)")]
     Renderer(String),
@@ -96,6 +100,14 @@ pub struct FrontendConfig {
     pub gate_risk: f64,
     /// Probability with which the risk gate's bound holds (`gate_confidence`, in (0, 1)).
     pub gate_confidence: f64,
+    /// The verdict also needs the translation detector to accept, for objects whose detector
+    /// file has one (`gate_translation`).
+    pub gate_translation: bool,
+    /// Repair of flagged poses (`repair`: `off` | `geometric`; render-free detectors only).
+    pub repair: RepairMode,
+    /// A repair hypothesis must score at most this multiple of the flagged pose's failure
+    /// probability (`repair_max_ratio`, in (0, 1]).
+    pub repair_max_ratio: f64,
     /// Keypoints with a confidence above this take part in PnP (`min_confidence`, in [0, 1]).
     pub min_confidence: f64,
     /// PnP RANSAC inlier threshold on the reprojection error, px (`reprojection_px`).
@@ -136,6 +148,9 @@ impl Default for FrontendConfig {
             gate_policy: GatePolicy::default(),
             gate_risk: 0.0,
             gate_confidence: 0.95,
+            gate_translation: pipeline.gate_translation,
+            repair: pipeline.repair,
+            repair_max_ratio: pipeline.repair_max_ratio,
             min_confidence: pipeline.min_confidence,
             reprojection_px: pipeline.pnp.reprojection_px,
             pnp_weights: pipeline.pnp_weights,
@@ -240,6 +255,17 @@ impl FrontendConfig {
                 }
                 self.gate_confidence = c;
             }
+            "gate_translation" => self.gate_translation = boolean(name, v)?,
+            // YAML 1.1 readers (rcl's among them) read a bare `off` as false.
+            "repair" if v.as_bool() == Some(false) => self.repair = RepairMode::Off,
+            "repair" => self.repair = parsed(name, v)?,
+            "repair_max_ratio" => {
+                let r = probability(name, v)?;
+                if r == 0.0 {
+                    return Err(bad(name, "must be in (0, 1], got 0".into()));
+                }
+                self.repair_max_ratio = r;
+            }
             "min_confidence" => self.min_confidence = probability(name, v)?,
             "reprojection_px" => {
                 let px = non_negative(name, v)?;
@@ -299,6 +325,9 @@ impl FrontendConfig {
             },
             tau_deg: self.tau_deg,
             thresholds: self.thresholds.clone().into_iter().collect(),
+            gate_translation: self.gate_translation,
+            repair: self.repair,
+            repair_max_ratio: self.repair_max_ratio,
         }
     }
 
@@ -337,6 +366,9 @@ impl FrontendConfig {
             return Err(LoadError::UnknownThresholdObject {
                 object: object.clone(),
             });
+        }
+        if self.full && self.repair != RepairMode::Off {
+            return Err(LoadError::RepairWithFull(self.repair));
         }
         if self.full {
             #[cfg(feature = "render")]
@@ -497,12 +529,18 @@ mod tests {
         c.set("reprojection_px", &Value::from(4.0)).unwrap();
         c.set("pnp_weights", &Value::from("confidence")).unwrap();
         c.set("thresholds.ape", &Value::from(0.25)).unwrap();
+        c.set("repair", &Value::from("geometric")).unwrap();
+        c.set("gate_translation", &Value::from(false)).unwrap();
         let s = c.sync_config();
         assert_eq!((s.slop_ns, s.max_info_age_ns), (2_500_000, 40_000_000));
         let p = c.pipeline_config();
         assert_eq!(p.pnp.reprojection_px, 4.0);
         assert_eq!(p.pnp_weights, PnpWeights::Confidence);
         assert_eq!(p.thresholds.get("ape"), Some(&0.25));
+        assert_eq!(
+            (p.repair, p.gate_translation),
+            (RepairMode::Geometric, false)
+        );
         for (name, v) in [
             ("min_confidence", Value::from(1.5)),
             ("reprojection_px", Value::from(0.0)),
@@ -513,6 +551,9 @@ mod tests {
             ("full", Value::from("yes")),
             ("gate_risk", Value::from(1.0)),
             ("gate_confidence", Value::from(1.0)),
+            ("gate_translation", Value::from(1)),
+            ("repair", Value::from("recrop")),
+            ("repair_max_ratio", Value::from(0.0)),
         ] {
             let e = c.set(name, &v).unwrap_err();
             assert!(

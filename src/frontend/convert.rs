@@ -347,6 +347,13 @@ pub fn frame_outputs(
             reason,
             keypoints_used: r.keypoints_used as u32,
             inliers: r.inliers.len() as u32,
+            translation_failure_probability: r.translation.map_or(f64::NAN, |t| t.p_fail),
+            translation_threshold: r.translation.map_or(f64::NAN, |t| t.threshold),
+            repaired: r.repair.is_some(),
+            original_pose: r.repair.as_ref().map_or(pose, |x| {
+                geometry_msgs::Pose::from_pose_mm(&x.original_pose)
+            }),
+            original_failure_probability: r.repair.as_ref().map_or(p, |x| x.original_p_fail),
         });
         let det3 = Detection3D {
             header: header.clone(),
@@ -389,10 +396,12 @@ pub fn frame_outputs(
                 pose_valid: r.pose.is_some(),
                 rejected_pose: pose,
                 failure_probability: p,
-                reason: if verdict == PoseFailure::REJECTED {
-                    "predicted_failure".into()
-                } else {
-                    r.status.name().to_string()
+                reason: match (verdict, r.p_fail.zip(r.threshold)) {
+                    (PoseFailure::REJECTED, Some((p, t))) if p < t => {
+                        "predicted_translation_failure".into()
+                    }
+                    (PoseFailure::REJECTED, _) => "predicted_failure".into(),
+                    _ => r.status.name().to_string(),
                 },
             });
         }

@@ -219,6 +219,7 @@ pub fn run(
             min_confidence: c.min_confidence,
             confidence_weights: c.pnp_weights == PnpWeights::Confidence,
             pnp: c.pnp,
+            max_ratio: c.repair_max_ratio,
         });
     }
     extras.runtime = runtime_table(&records);

@@ -164,6 +164,11 @@ class PoseFailure(IdlStruct, typename=ros_type("metapose_msgs", "PoseFailure")):
     reason: str = ""
     keypoints_used: t.uint32 = 0
     inliers: t.uint32 = 0
+    translation_failure_probability: t.float64 = 0.0
+    translation_threshold: t.float64 = 0.0
+    repaired: bool = False
+    original_pose: Pose = field(default_factory=Pose)
+    original_failure_probability: t.float64 = 0.0
 
 
 @dataclass
@@ -274,6 +279,11 @@ def main():
                             "reason": o.reason,
                             "keypoints_used": o.keypoints_used,
                             "inliers": o.inliers,
+                            "translation_failure_probability": num(o.translation_failure_probability),
+                            "translation_threshold": num(o.translation_threshold),
+                            "repaired": o.repaired,
+                            "original_pose": pose_dict(o.original_pose),
+                            "original_failure_probability": num(o.original_failure_probability),
                         }
                         for o in m.objects
                     ],

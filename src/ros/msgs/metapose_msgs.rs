@@ -19,7 +19,7 @@ pub struct PoseFailure {
     pub bbox: BoundingBox2D,
     /// False when no pose could be estimated.
     pub pose_valid: bool,
-    /// PnP pose, model → camera, m (identity when not valid).
+    /// The pose, model → camera, m (identity when not valid): PnP's, or the repair's.
     pub pose: Pose,
     /// Calibrated P(rotation error > `tau_deg`); NaN when unscored.
     pub failure_probability: f64,
@@ -37,6 +37,16 @@ pub struct PoseFailure {
     pub keypoints_used: u32,
     /// PnP inliers.
     pub inliers: u32,
+    /// P(translation error > share · diameter); NaN without a translation detector.
+    pub translation_failure_probability: f64,
+    /// The translation detector's threshold; NaN without one.
+    pub translation_threshold: f64,
+    /// `pose` is the repair's; the flagged PnP pose is `original_pose`.
+    pub repaired: bool,
+    /// The PnP pose on all keypoints used, model → camera, m (= `pose` when not repaired).
+    pub original_pose: Pose,
+    /// Its P(rotation error > `tau_deg`); NaN when unscored.
+    pub original_failure_probability: f64,
 }
 
 impl PoseFailure {
@@ -78,7 +88,8 @@ pub struct ReestimationRequest {
     pub rejected_pose: Pose,
     /// NaN when unscored.
     pub failure_probability: f64,
-    /// `predicted_failure` or the status of an unscored object.
+    /// `predicted_failure` (rotation), `predicted_translation_failure` (only the translation
+    /// detector rejected the pose) or the status of an unscored object.
     pub reason: String,
 }
 
