@@ -4,6 +4,7 @@
 #     (fonts-dejavu-core; `metapose eval` loads it at run time, or $METAPOSE_FONT),
 #   - the Python peers for the interop tests into .venv (pinned in tests/interop/requirements.txt)
 #     and the ROS 2 peers (rclpy, Cyclone DDS) into .venv-ros (tests/interop/ros-requirements.txt),
+#   - Ray for the fleet runner into .venv-fleet (launch-free-scripts/fleet-requirements.txt),
 #   - the release build of the `metapose` binary.
 # Usage: launch-free-scripts/setup.sh        (run from anywhere; needs root or sudo for apt)
 set -euo pipefail
@@ -34,6 +35,12 @@ if [ ! -x .venv-ros/bin/python ]; then
   python3 -m venv .venv-ros
 fi
 .venv-ros/bin/pip install -q --disable-pip-version-check -r tests/interop/ros-requirements.txt
+# Ray for the fleet runner (launch-free-scripts/fleet.sh): its own venv.
+if [ ! -x .venv-fleet/bin/python ]; then
+  echo "setup: creating .venv-fleet"
+  python3 -m venv .venv-fleet
+fi
+.venv-fleet/bin/pip install -q --disable-pip-version-check -r launch-free-scripts/fleet-requirements.txt
 
 echo "setup: building metapose (release)"
 cargo build --release --quiet

@@ -568,7 +568,8 @@ pub fn replay(
 }
 
 /// Records for one frame's results against its ground truth (matched by detection id =
-/// instance index); detections without a matching instance get no record.
+/// instance index), stamped with the frame's stamp; detections without a matching instance
+/// get no record.
 fn score(
     records: &mut Vec<Record>,
     list: Vec<(Sighting, InputDetection, ObjectResult)>,
@@ -589,7 +590,7 @@ fn score(
         };
         at.scene_id = gt.scene_id;
         at.im_id = gt.im_id;
-        records.push(record_for(
+        let mut record = record_for(
             &at,
             &r,
             &InstanceTruth {
@@ -599,6 +600,8 @@ fn score(
                 visib_fract: Some(truth.visib_fract),
             },
             symmetries,
-        ));
+        );
+        record.stamp_ns = Some(gt.header.stamp.to_nanos());
+        records.push(record);
     }
 }

@@ -67,6 +67,8 @@ pub struct FromBopOptions {
     pub frame_id: String,
     /// Stop after this many images.
     pub max_images: Option<usize>,
+    /// Only these scenes (all when `None`).
+    pub scenes: Option<Vec<u32>>,
     /// Also write each image's detections' visible masks (`mask_visib`) as a label image on
     /// `topics.masks`, as an external segmenter would publish them.
     pub masks: bool,
@@ -82,6 +84,7 @@ impl Default for FromBopOptions {
             period_ns: 100_000_000,
             frame_id: "camera_color_optical_frame".into(),
             max_images: None,
+            scenes: None,
             masks: false,
         }
     }
@@ -148,7 +151,7 @@ pub fn write_bag(
     let read = ReadOptions {
         depth: false,
         masks: options.masks,
-        scenes: None,
+        scenes: options.scenes.clone(),
     };
     for (n, frame) in dataset.frames(read).enumerate() {
         if options.max_images.is_some_and(|m| n >= m) {

@@ -98,6 +98,9 @@ struct FromBopArgs {
     /// Convert only the first N images.
     #[arg(long)]
     max_images: Option<usize>,
+    /// Convert only these scenes (BOP scene ids, comma-separated; all by default).
+    #[arg(long, value_delimiter = ',')]
+    scenes: Vec<u32>,
     /// Frame rate of the stamps, Hz.
     #[arg(long, default_value_t = 10.0)]
     rate_hz: f64,
@@ -165,6 +168,7 @@ fn from_bop(a: FromBopArgs) -> anyhow::Result<()> {
         }),
         period_ns: (1e9 / a.rate_hz).round() as u64,
         max_images: a.max_images,
+        scenes: (!a.scenes.is_empty()).then(|| a.scenes.clone()),
         masks: a.masks,
         ..Default::default()
     };

@@ -1,11 +1,14 @@
 //! `metapose eval`: the pipeline over a BOP dataset (records cached), the paper's protocol for
-//! every method, and the report (`report.json`, `report.md`, `records.jsonl`).
+//! every method, and the report (`report.json`, `report.md`, `records.jsonl`); or, with
+//! `--records`, the protocol and report over the merged records of replayed bags.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
+use anyhow::Context;
+use metapose::frontend::config::FrontendConfig;
 use metapose::frontend::dataset::BoxNoise;
-use metapose::frontend::evaluation::{self, EvalConfig};
-use metapose::keypoints::KeypointNetwork;
+use metapose::frontend::evaluation::{self, EvalConfig, MergedConfig};
+use metapose::keypoints::{KeypointNetwork, ModelCard};
 use metapose::pipeline::Pipeline;
 
 use super::config::{Override, PipelineArgs};
@@ -14,8 +17,17 @@ use super::config::{Override, PipelineArgs};
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// BOP dataset root (holding `<split>/` and `models/`).
-    #[arg(long)]
-    dataset: PathBuf,
+    #[arg(long, required_unless_present = "records", conflicts_with = "records")]
+    dataset: Option<PathBuf>,
+    /// Instead of a dataset: records files of replayed bags (`metapose replay --records`), or
+    /// glob patterns of them (`'fleet/*.jsonl'`); the report covers their union, the same in
+    /// any order. Translation rows take the objects' diameters and meshes from `--models`.
+    #[arg(long, num_args = 1..)]
+    records: Vec<String>,
+    /// With `--records`: the BOP models folder (models_info.json, obj_<id:06>.ply) for the
+    /// translation rows.
+    #[arg(long, default_value = "models", requires = "records")]
+    models: PathBuf,
     /// Split to evaluate.
     #[arg(long, default_value = "test")]
     split: String,
@@ -83,10 +95,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--gate-confidence",
         args.gate_confidence,
     )])?;
+    let Some(dataset) = args.dataset else {
+        return merged(&args.records, args.report, &args.models, &config, {
+            let share = (!args.no_translation).then_some(args.translation_share);
+            (args.tau, args.folds, args.seed, share)
+        });
+    };
     let network = KeypointNetwork::load(&config.model, config.threads)?;
     let mut pipeline = Pipeline::new(network, config.pipeline_config());
     let eval = EvalConfig {
-        dataset: args.dataset,
+        dataset,
         split: args.split,
         report: args.report,
         model: config.model.clone(),
@@ -131,6 +149,45 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some((_, b)) = bar {
         b.finish();
     }
+    print!("{}", out.markdown);
+    Ok(())
+}
+
+/// `eval --records`: expands the patterns, merges the files and writes the report.
+fn merged(
+    patterns: &[String],
+    report: PathBuf,
+    models: &Path,
+    config: &FrontendConfig,
+    (taus_deg, folds, seed, share): (Vec<f64>, usize, u64, Option<f64>),
+) -> anyhow::Result<()> {
+    let mut files = Vec::new();
+    for pattern in patterns {
+        let matched: Vec<PathBuf> = glob::glob(pattern)
+            .with_context(|| format!("--records {pattern}"))?
+            .collect::<Result<_, _>>()?;
+        anyhow::ensure!(!matched.is_empty(), "--records {pattern}: no such file");
+        files.extend(matched);
+    }
+    let card = ModelCard::load(&config.model)?;
+    let translation = share.and_then(|share| {
+        let found = models.join("models_info.json").is_file();
+        if !found {
+            tracing::warn!(models = %models.display(), "no models_info.json: no translation rows");
+        }
+        found.then(|| (models.to_path_buf(), share))
+    });
+    let out = evaluation::run_merged(
+        &MergedConfig {
+            files,
+            report,
+            taus_deg,
+            folds,
+            seed,
+            translation,
+        },
+        &card,
+    )?;
     print!("{}", out.markdown);
     Ok(())
 }

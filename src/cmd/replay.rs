@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use metapose::bop::read_models_info;
+use metapose::eval::records::write_records;
 use metapose::eval::report::ProtocolSettings;
 use metapose::frontend::dataset::Symmetries;
 use metapose::process_stats::{cpu_seconds, peak_rss_mb};
@@ -27,6 +28,11 @@ pub struct Args {
     /// Write report.json / report.md / records.jsonl / plots here (needs ground truth in the bag).
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Write the bag's evaluation records here (JSON lines, each with the bag's file name and
+    /// the detection's stamp; needs ground truth in the bag): `metapose eval --records` merges
+    /// those of many bags. Written also when the bag is damaged (the records before the damage).
+    #[arg(long)]
+    records: Option<PathBuf>,
     /// Network, PnP and the params file.
     #[command(flatten)]
     pipeline: PipelineArgs,
@@ -175,7 +181,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut options = ReplayOptions {
         overlays: !args.no_overlays,
         symmetries,
-        records: args.report.is_some(),
+        records: args.report.is_some() || args.records.is_some(),
         ..ReplayOptions::from_config(&config)
     };
     options.topics.masks = args.masks_topic.clone();
@@ -218,6 +224,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         line["process_cpu_s"] = serde_json::json!(cpu);
     }
     println!("{line}");
+    if let Some(path) = &args.records {
+        let name = args
+            .bag
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| args.bag.display().to_string());
+        for r in &mut out.records {
+            r.bag = Some(name.clone());
+        }
+        write_records(path, &out.records)
+            .with_context(|| format!("--records {}", path.display()))?;
+        if out.records.is_empty() {
+            tracing::warn!(path = %path.display(), "the bag has no ground truth for its detections: no records");
+        }
+    }
     if let Some(dir) = &args.report {
         let settings = ProtocolSettings {
             taus_deg: args.tau.clone(),

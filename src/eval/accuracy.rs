@@ -163,6 +163,8 @@ mod tests {
         let k = [100.0, 0.0, 50.0, 0.0, 100.0, 50.0, 0.0, 0.0, 1.0];
         // One keypoint at the model origin, object 500 mm ahead: projects to (50, 50).
         Record {
+            bag: None,
+            stamp_ns: None,
             scene_id: 0,
             im_id: 0,
             obj_id: 1,

@@ -575,6 +575,8 @@ pub(crate) mod tests {
     /// A record with only what the analyses read.
     pub(crate) fn rec(obj_id: u32, visib: f64, err_deg: f64, p: &[(&str, f64)]) -> Record {
         Record {
+            bag: None,
+            stamp_ns: None,
             scene_id: 0,
             im_id: 0,
             obj_id,

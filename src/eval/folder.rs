@@ -58,6 +58,8 @@ pub fn median_timings(records: &[Record]) -> BTreeMap<String, f64> {
                 .collect();
             (name.to_string(), median_positive(v))
         })
+        // A stage no record timed (merged fleet records carry no timings) is left out.
+        .filter(|(_, v)| v.is_finite())
         .collect()
 }
 

@@ -1028,6 +1028,8 @@ mod tests {
                 p_fail.insert("metapose@5".to_string(), good);
                 p_fail.insert("max-confidence@5".to_string(), weak);
                 Record {
+                    bag: None,
+                    stamp_ns: None,
                     scene_id: 1,
                     im_id: i as u32,
                     obj_id: 1 + (i % 2) as u32,
@@ -1261,6 +1263,8 @@ mod tests {
                     })
                     .collect();
                 records.push(Record {
+                    bag: None,
+                    stamp_ns: None,
                     scene_id: 1,
                     im_id: i as u32,
                     obj_id: *obj_id,

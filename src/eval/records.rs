@@ -18,6 +18,12 @@ use crate::geometry::Pose;
 /// One detection's record. Unscored detections carry what is known and `null` elsewhere.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Record {
+    /// The bag the detection was replayed from (its file name; `metapose replay --records`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bag: Option<String>,
+    /// The detection's stamp in that bag, ns.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp_ns: Option<u64>,
     /// BOP scene id.
     pub scene_id: u32,
     /// BOP image id.
@@ -193,6 +199,38 @@ pub fn write_records(path: &Path, records: &[Record]) -> Result<(), RecordsError
         w.write_all(b"\n").map_err(io)?;
     }
     w.flush().map_err(io)
+}
+
+/// The union of several records files (one per replayed bag) in one canonical order, so that
+/// the same files in any order give the same records: sorted by bag, stamp, scene, image,
+/// instance and object, then by their JSON text. What a protocol run or a machine added is
+/// dropped: folds, test predictions and stage timings (a measurement of one run, not of the
+/// bag).
+///
+/// # Errors
+/// [`RecordsError`] naming the file and line.
+pub fn merge_records(paths: &[impl AsRef<Path>]) -> Result<Vec<Record>, RecordsError> {
+    let mut all = Vec::new();
+    for path in paths {
+        all.extend(read_records(path.as_ref())?);
+    }
+    for r in &mut all {
+        r.fold = None;
+        r.p_fail.clear();
+        r.timing_us.clear();
+    }
+    all.sort_by_cached_key(|r| {
+        (
+            r.bag.clone(),
+            r.stamp_ns,
+            r.scene_id,
+            r.im_id,
+            r.inst,
+            r.obj_id,
+            serde_json::to_string(r).unwrap_or_default(),
+        )
+    });
+    Ok(all)
 }
 
 /// Reads records written by [`write_records`].

@@ -184,6 +184,8 @@ pub fn record_for(
     };
     let reason = r.status.reason();
     Record {
+        bag: None,
+        stamp_ns: None,
         scene_id: at.scene_id,
         im_id: at.im_id,
         obj_id: gt.obj_id,

@@ -5,7 +5,7 @@
 //! It lives in the front-end layer, not in [`crate::eval`]: it runs the pipeline, and `eval`
 //! (metrics, protocol, report) sits below the pipeline in ARCHITECTURE.md's layer table.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
 use super::dataset::{run_dataset_with, BoxNoise, DatasetError, DatasetRun};
@@ -14,12 +14,12 @@ use crate::conformal::{ConformalError, Sampling};
 use crate::eval::cache::{CacheKey, Lookup, Miss, RecordsCache};
 use crate::eval::conformal::{annotate, calibrate, CropScale};
 use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, ReportExtras};
-use crate::eval::records::{Record, RecordsError};
+use crate::eval::records::{merge_records, Record, RecordsError};
 use crate::eval::repair::RepairSettings;
 use crate::eval::report::{ProtocolSettings, Report};
 use crate::eval::runtime::runtime_table;
 use crate::eval::translation::TranslationTruth;
-use crate::keypoints::NetworkError;
+use crate::keypoints::{ModelCard, NetworkError};
 use crate::mesh::Mesh;
 use crate::pipeline::{Pipeline, PnpWeights};
 
@@ -233,6 +233,61 @@ pub fn run(
         &format!("{} ({})", config.dataset.display(), config.split),
         &mut records,
         &model_kp,
+        &settings,
+        extras,
+    )?;
+    Ok(EvalOutput { report, markdown })
+}
+
+/// `metapose eval --records`: the protocol and report over records files, no dataset.
+#[derive(Debug, Clone)]
+pub struct MergedConfig {
+    /// The records files (one per replayed bag, `metapose replay --records`).
+    pub files: Vec<PathBuf>,
+    /// Report folder.
+    pub report: PathBuf,
+    /// Thresholds τ, degrees.
+    pub taus_deg: Vec<f64>,
+    /// Folds k.
+    pub folds: usize,
+    /// Seed of the fold assignment.
+    pub seed: u64,
+    /// BOP models folder (`models_info.json`, `obj_<id:06>.ply`) and the share of the diameter
+    /// for the translation rows; `None`: left out.
+    pub translation: Option<(PathBuf, f64)>,
+}
+
+/// Runs the protocol and writes the report folder over the union of `config.files`
+/// ([`merge_records`]): the same files in any order give the same report.json, byte for
+/// byte. Left out, since they need what the records do not hold or are measurements of one
+/// run: the conformal baseline and the risk gate (a calibration split), the runtime table and
+/// stage timings, and repair (its cost per flagged pose is a timing).
+///
+/// # Errors
+/// [`EvalError`].
+pub fn run_merged(config: &MergedConfig, card: &ModelCard) -> Result<EvalOutput, EvalError> {
+    let mut records = merge_records(&config.files)?;
+    let bags: BTreeSet<&str> = records.iter().filter_map(|r| r.bag.as_deref()).collect();
+    let dataset = format!(
+        "{} records of {} bags: {}",
+        records.len(),
+        bags.len(),
+        bags.iter().copied().collect::<Vec<_>>().join(", ")
+    );
+    let mut extras = ReportExtras::default();
+    if let Some((models, share)) = &config.translation {
+        extras.translation = Some(translation_truth(models, *share)?);
+    }
+    let settings = ProtocolSettings {
+        taus_deg: config.taus_deg.clone(),
+        folds: config.folds,
+        seed: config.seed,
+    };
+    let (report, markdown) = write_report_folder(
+        &config.report,
+        &dataset,
+        &mut records,
+        &model_keypoints(&card.objects),
         &settings,
         extras,
     )?;
