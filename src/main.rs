@@ -25,7 +25,7 @@ enum Command {
     /// AUROC and AUPRC of `label,score` CSV on stdin (as scikit-learn computes them).
     Metrics(cmd::metrics::Args),
     /// Run the pipeline over a BOP dataset and the paper's protocol; write the report.
-    Eval(cmd::eval::Args),
+    Eval(Box<cmd::eval::Args>),
     /// Train the failure detectors from evaluation records (config/detectors/<object>.yaml).
     TrainDetectors(cmd::train_detectors::Args),
     /// Render a BOP-format testbed of occluded tabletop scenes.
@@ -54,7 +54,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Pnp(args) => cmd::pnp::run(args),
         Command::Metrics(args) => cmd::metrics::run(args),
-        Command::Eval(args) => cmd::eval::run(args),
+        Command::Eval(args) => cmd::eval::run(*args),
         Command::TrainDetectors(args) => cmd::train_detectors::run(args),
         Command::Synth(args) => cmd::synth::run(args),
         Command::Bag(args) => cmd::bag::run(args),
