@@ -170,6 +170,8 @@ pub fn reverse_kfold(
     let mut mean_over_objects: Vec<FoldMetrics> = Vec::new();
     let mut predictions: BTreeMap<String, Vec<FoldPredictions>> = BTreeMap::new();
     let mut detectors: BTreeMap<String, Vec<Option<Detector>>> = BTreeMap::new();
+    // Object folds that could not be trained, `object/fold`: one line for all of them.
+    let mut missing: Vec<String> = Vec::new();
     for fold in 0..k {
         let (mut all_l, mut all_p, mut all_v) = (Vec::new(), Vec::new(), Vec::new());
         let mut this_fold = FoldMetrics::default();
@@ -205,7 +207,8 @@ pub fn reverse_kfold(
                     fp
                 }
                 Err(e) => {
-                    tracing::warn!(object, fold, method, tau_deg, error = %e, "no detector for this fold");
+                    tracing::debug!(object, fold, method, tau_deg, error = %e, "no detector for this fold");
+                    missing.push(format!("{object}/{fold}"));
                     FoldPredictions::default()
                 }
             };
@@ -233,6 +236,16 @@ pub fn reverse_kfold(
         }
         pooled.push(&all_l, &all_p, &all_v);
         mean_over_objects.push(this_fold);
+    }
+    if !missing.is_empty() {
+        tracing::warn!(
+            method,
+            tau_deg,
+            untrained = missing.len(),
+            of = k * samples.len(),
+            which = %missing.join(" "),
+            "object folds without a detector (training fold of one class or unusable): their test samples are left out"
+        );
     }
     let mut rows = Vec::new();
     let mut total = (0usize, 0usize);
