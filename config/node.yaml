@@ -36,6 +36,17 @@ metapose:
     # most repair_max_ratio times the flagged pose's; PoseFailure then carries both poses.
     repair: "off"
     repair_max_ratio: 0.5
+    # Detector class ids → model-card objects (name or BOP id), e.g. a YOLO's "0" → drill:
+    #   class_map:
+    #     "0": drill
+    # and the objects to estimate (any other detection is unscored, excluded_class):
+    #   classes: [drill, can]
+    # An id neither mapped nor in the model card is unscored, unknown_object.
+    classes: []
+    # Rectified images: intrinsics from the CameraInfo's P, no distortion (K and D ignored).
+    input_is_rectified: false
+    # Frame id for inputs whose header has none ("" = leave it empty).
+    frame_id: ""
     # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
     image_transport: raw
     # Frame matching: image ↔ detections within slop_ms; camera info within max age.

@@ -22,7 +22,7 @@ use crate::eval::runtime::runtime_table;
 use crate::frontend::config::FrontendConfig;
 use crate::frontend::convert::{
     compressed_to_rgb, frame_outputs, image_to_rgb, labels_from_image, FrameOutputs, GatePolicy,
-    InputDetection, OutputSettings,
+    InputDetection, InputSettings, OutputSettings,
 };
 use crate::frontend::cooldown::Cooldown;
 use crate::frontend::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
@@ -89,6 +89,8 @@ pub struct ReplayOptions {
     /// Read an external segmenter's masks from `topics.masks` and pair them with the detections
     /// of the same stamp (as the node's `masks`).
     pub masks: bool,
+    /// How camera inputs are read (as the node's `input_is_rectified`, `frame_id`).
+    pub input: InputSettings,
 }
 
 impl ReplayOptions {
@@ -116,6 +118,7 @@ impl ReplayOptions {
             records: true,
             gate: config.gate_policy,
             reestimate_cooldown_s: config.reestimate_cooldown_s,
+            input: config.input_settings(),
         }
     }
 }
@@ -236,6 +239,7 @@ struct Written {
 
 struct ReaderState {
     sync: InputSync,
+    input: InputSettings,
     masks: Option<MaskPairing<Detection2DArray, LabelImage>>,
     skipped: BTreeMap<String, u64>,
     dropped_images: BTreeMap<String, u64>,
@@ -257,7 +261,12 @@ fn bump(map: &mut BTreeMap<String, u64>, key: &str) {
 }
 
 /// Reads the bag and feeds the pipeline thread; returns when the bag ends or is damaged.
-fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, masks: bool, tx: &SyncSender<Work>) {
+fn read_bag(
+    path: &Path,
+    topics: &Topics,
+    (sync, masks, input): (SyncConfig, bool, InputSettings),
+    tx: &SyncSender<Work>,
+) {
     let reader = match BagReader::open(path) {
         Ok(r) => r,
         Err(e) => {
@@ -272,6 +281,7 @@ fn read_bag(path: &Path, topics: &Topics, sync: SyncConfig, masks: bool, tx: &Sy
     };
     let mut st = ReaderState {
         sync: FrameSync::new(sync),
+        input,
         masks: masks.then(|| MaskPairing::new(sync.slop_ns, sync.queue)),
         skipped: BTreeMap::new(),
         dropped_images: BTreeMap::new(),
@@ -384,7 +394,7 @@ fn decode_or_skip<T: crate::ros::RosMessage>(
 
 /// Turns a sync event into work; false when the pipeline thread has gone.
 fn forward(ev: InputEvent, st: &mut ReaderState, tx: &SyncSender<Work>) -> bool {
-    match FrameWork::from_event(ev) {
+    match FrameWork::from_event(ev, &st.input) {
         Ok(work) => tx.send(Work::Frame(work)).is_ok(),
         Err(reason) => {
             bump(&mut st.dropped_images, reason.name());
@@ -441,9 +451,8 @@ pub fn replay(
     let mut pending: BTreeMap<u64, Vec<(Sighting, InputDetection, ObjectResult)>> = BTreeMap::new();
     let written = std::thread::scope(|s| -> Result<(), ReplayError> {
         let topics = options.topics.clone();
-        let sync = options.sync;
-        let masks = options.masks;
-        s.spawn(move || read_bag(input, &topics, sync, masks, &work_tx));
+        let reading = (options.sync, options.masks, options.input.clone());
+        s.spawn(move || read_bag(input, &topics, reading, &work_tx));
         let writer = s.spawn(|| write_results(output, &options.outputs, out_rx));
         let run = || -> Result<(), ReplayError> {
             for work in work_rx {

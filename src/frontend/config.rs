@@ -12,7 +12,7 @@ use serde_yaml::Value;
 
 use crate::detector::risk::RiskTarget;
 use crate::detector::DetectorError;
-use crate::frontend::convert::{GatePolicy, OutputSettings};
+use crate::frontend::convert::{GatePolicy, InputSettings, OutputSettings};
 use crate::keypoints::{KeypointNetwork, NetworkError};
 use crate::pipeline::{GateDecision, Pipeline, PipelineConfig, PnpWeights};
 use crate::pnp::PnpParams;
@@ -69,6 +69,14 @@ pub enum LoadError {
         /// The object named.
         object: String,
     },
+    /// `classes` or a `class_map` entry names an object the model card does not have.
+    #[error("parameter {parameter}: the model card has no object {object:?}")]
+    UnknownClassObject {
+        /// The parameter.
+        parameter: String,
+        /// The object named.
+        object: String,
+    },
     /// Repair scores its hypotheses with render-free detectors only.
     #[error("parameter repair: {0:?} needs render-free detectors (full: false)")]
     RepairWithFull(RepairMode),
@@ -108,6 +116,17 @@ pub struct FrontendConfig {
     /// A repair hypothesis must score at most this multiple of the flagged pose's failure
     /// probability (`repair_max_ratio`, in (0, 1]).
     pub repair_max_ratio: f64,
+    /// The images are rectified: intrinsics from the CameraInfo's P, no distortion
+    /// (`input_is_rectified`).
+    pub input_is_rectified: bool,
+    /// Frame id for inputs whose header has none (`frame_id`; "" = keep it empty).
+    pub frame_id: String,
+    /// Detector class id → model-card object (name or BOP id), e.g. a YOLO's `"0"` →
+    /// `"drill"` (`class_map.<id>`); an id neither mapped nor in the card is `unknown_object`.
+    pub class_map: BTreeMap<String, String>,
+    /// Only these model-card objects are estimated (`classes`; empty = all); any other is
+    /// `excluded_class`.
+    pub classes: Vec<String>,
     /// Keypoints with a confidence above this take part in PnP (`min_confidence`, in [0, 1]).
     pub min_confidence: f64,
     /// PnP RANSAC inlier threshold on the reprojection error, px (`reprojection_px`).
@@ -151,6 +170,10 @@ impl Default for FrontendConfig {
             gate_translation: pipeline.gate_translation,
             repair: pipeline.repair,
             repair_max_ratio: pipeline.repair_max_ratio,
+            input_is_rectified: false,
+            frame_id: String::new(),
+            class_map: BTreeMap::new(),
+            classes: Vec::new(),
             min_confidence: pipeline.min_confidence,
             reprojection_px: pipeline.pnp.reprojection_px,
             pnp_weights: pipeline.pnp_weights,
@@ -266,6 +289,20 @@ impl FrontendConfig {
                 }
                 self.repair_max_ratio = r;
             }
+            "input_is_rectified" => self.input_is_rectified = boolean(name, v)?,
+            "frame_id" => self.frame_id = text(name, v)?.into(),
+            "classes" => {
+                let list = v.as_sequence().ok_or_else(|| {
+                    bad(
+                        name,
+                        format!("expected a list of object names, got {}", show(v)),
+                    )
+                })?;
+                self.classes = list
+                    .iter()
+                    .map(|x| text(name, x).map(str::to_string))
+                    .collect::<Result<_, _>>()?;
+            }
             "min_confidence" => self.min_confidence = probability(name, v)?,
             "reprojection_px" => {
                 let px = non_negative(name, v)?;
@@ -282,10 +319,21 @@ impl FrontendConfig {
             "full" => self.full = boolean(name, v)?,
             "meshes" => self.meshes = text(name, v)?.into(),
             "masks" => self.masks = boolean(name, v)?,
-            _ => match name.strip_prefix("thresholds.") {
-                Some(object) if !object.is_empty() => {
+            _ => match (
+                name.strip_prefix("thresholds."),
+                name.strip_prefix("class_map."),
+            ) {
+                (Some(object), _) if !object.is_empty() => {
                     let t = probability(name, v)?;
                     self.thresholds.insert(object.to_string(), t);
+                }
+                (_, Some(id)) if !id.is_empty() => {
+                    // A detector's numeric id may come as a number.
+                    let object = match v {
+                        Value::Number(n) => n.to_string(),
+                        _ => text(name, v)?.to_string(),
+                    };
+                    self.class_map.insert(id.to_string(), object);
                 }
                 _ => return Err(ConfigError::Unknown(name.to_string())),
             },
@@ -328,6 +376,8 @@ impl FrontendConfig {
             gate_translation: self.gate_translation,
             repair: self.repair,
             repair_max_ratio: self.repair_max_ratio,
+            class_map: self.class_map.clone().into_iter().collect(),
+            classes: self.classes.clone(),
         }
     }
 
@@ -337,6 +387,14 @@ impl FrontendConfig {
             slop_ns: (self.slop_ms * 1e6).round() as u64,
             max_info_age_ns: (self.max_camera_info_age_ms * 1e6).round() as u64,
             queue: self.sync_queue,
+        }
+    }
+
+    /// How camera inputs are read.
+    pub fn input_settings(&self) -> InputSettings {
+        InputSettings {
+            rectified: self.input_is_rectified,
+            frame_id: self.frame_id.clone(),
         }
     }
 
@@ -364,6 +422,23 @@ impl FrontendConfig {
             .find(|object| card.objects.iter().all(|o| &o.name != *object))
         {
             return Err(LoadError::UnknownThresholdObject {
+                object: object.clone(),
+            });
+        }
+        let known = |name: &str| {
+            card.objects
+                .iter()
+                .any(|o| o.name == name || o.id.to_string() == name)
+        };
+        if let Some(object) = self.classes.iter().find(|c| !known(c)) {
+            return Err(LoadError::UnknownClassObject {
+                parameter: "classes".into(),
+                object: object.clone(),
+            });
+        }
+        if let Some((id, object)) = self.class_map.iter().find(|(_, o)| !known(o)) {
+            return Err(LoadError::UnknownClassObject {
+                parameter: format!("class_map.{id}"),
                 object: object.clone(),
             });
         }
@@ -530,6 +605,14 @@ mod tests {
         c.set("pnp_weights", &Value::from("confidence")).unwrap();
         c.set("thresholds.ape", &Value::from(0.25)).unwrap();
         c.set("repair", &Value::from("geometric")).unwrap();
+        c.set("class_map.0", &Value::from(2)).unwrap();
+        c.set("class_map.mug", &Value::from("can")).unwrap();
+        c.set("classes", &serde_yaml::from_str("[can, drill]").unwrap())
+            .unwrap();
+        c.set("input_is_rectified", &Value::from(true)).unwrap();
+        c.set("frame_id", &Value::from("camera_optical")).unwrap();
+        let input = c.input_settings();
+        assert!(input.rectified && input.frame_id == "camera_optical");
         c.set("gate_translation", &Value::from(false)).unwrap();
         let s = c.sync_config();
         assert_eq!((s.slop_ns, s.max_info_age_ns), (2_500_000, 40_000_000));
@@ -554,6 +637,8 @@ mod tests {
             ("gate_translation", Value::from(1)),
             ("repair", Value::from("recrop")),
             ("repair_max_ratio", Value::from(0.0)),
+            ("classes", Value::from("can")),
+            ("class_map.0", Value::from(true)),
         ] {
             let e = c.set(name, &v).unwrap_err();
             assert!(

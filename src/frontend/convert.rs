@@ -179,17 +179,35 @@ pub fn compressed_to_rgb(msg: &CompressedImage) -> Result<RgbImage, InputError> 
         })
 }
 
-/// The camera model of a CameraInfo (K and plumb_bob distortion).
+/// How camera inputs are read (node parameters `input_is_rectified`, `frame_id`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct InputSettings {
+    /// The images are rectified: the camera is P's left 3×3 with no distortion (as DOPE
+    /// reads it), not K and D.
+    pub rectified: bool,
+    /// Frame id for inputs whose header has none ("" = keep the empty one).
+    pub frame_id: String,
+}
+
+/// The camera model of a CameraInfo: K and plumb_bob distortion, or with `rectified` P's
+/// intrinsics and none.
 ///
 /// # Errors
-/// [`InputError::Camera`] for a singular K or an unsupported distortion model.
-pub fn camera_from_info(msg: &CameraInfo) -> Result<Camera, InputError> {
+/// [`InputError::Camera`] for a singular K (or P) or an unsupported distortion model.
+pub fn camera_from_info(msg: &CameraInfo, rectified: bool) -> Result<Camera, InputError> {
+    let p = &msg.p;
+    let (k, distortion_model, d) = if rectified {
+        let k = [p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10]];
+        (k, String::new(), Vec::new())
+    } else {
+        (msg.k, msg.distortion_model.clone(), msg.d.clone())
+    };
     Ok(Camera::from_camera_info(&CameraInfoModel {
         width: msg.width,
         height: msg.height,
-        distortion_model: msg.distortion_model.clone(),
-        d: msg.d.clone(),
-        k: msg.k,
+        distortion_model,
+        d,
+        k,
     })?)
 }
 
@@ -423,6 +441,34 @@ mod tests {
             data,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn a_rectified_input_reads_p_and_no_distortion() {
+        let info = CameraInfo {
+            width: 640,
+            height: 480,
+            distortion_model: "plumb_bob".into(),
+            d: vec![-0.25, 0.08, 0.001, -0.0005, 0.0],
+            k: [600.0, 0.0, 320.0, 0.0, 601.0, 240.0, 0.0, 0.0, 1.0],
+            p: [
+                590.0, 0.0, 318.0, 0.0, 0.0, 592.0, 236.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            ..Default::default()
+        };
+        let raw = camera_from_info(&info, false).unwrap();
+        assert_eq!((raw.intrinsics.fx, raw.intrinsics.cy), (600.0, 240.0));
+        assert_ne!(raw.distortion, crate::camera::PlumbBob::default());
+        let rect = camera_from_info(&info, true).unwrap();
+        let i = rect.intrinsics;
+        assert_eq!((i.fx, i.fy, i.cx, i.cy), (590.0, 592.0, 318.0, 236.0));
+        assert_eq!(rect.distortion, crate::camera::PlumbBob::default());
+        // An empty P (a driver that fills only K) cannot be read as rectified.
+        let empty = CameraInfo {
+            p: [0.0; 12],
+            ..info
+        };
+        assert!(camera_from_info(&empty, true).is_err());
     }
 
     #[test]

@@ -8,7 +8,9 @@ use std::collections::BTreeMap;
 use image::RgbImage;
 use nalgebra::Point2;
 
-use super::convert::{camera_from_info, detections_from_msg, FrameOutputs, InputDetection};
+use super::convert::{
+    camera_from_info, detections_from_msg, FrameOutputs, InputDetection, InputSettings,
+};
 use crate::camera::Camera;
 use crate::geometry::Pose;
 use crate::keypoints::{ModelCard, NetworkError, RgbView};
@@ -77,9 +79,21 @@ pub enum FrameWork {
 }
 
 impl FrameWork {
-    /// The work a matcher event asks for; `Err(reason)` for an image that found no detections
-    /// (nothing to report, only to count).
-    pub fn from_event(ev: InputEvent) -> Result<Self, DropReason> {
+    /// The work a matcher event asks for, its camera read and an empty frame id filled in as
+    /// `input` says; `Err(reason)` for an image that found no detections (nothing to report,
+    /// only to count).
+    pub fn from_event(ev: InputEvent, input: &InputSettings) -> Result<Self, DropReason> {
+        let mut work = Self::from_matched(ev, input.rectified)?;
+        let header = match &mut work {
+            FrameWork::Scorable { header, .. } | FrameWork::Unscorable { header, .. } => header,
+        };
+        if header.frame_id.is_empty() {
+            header.frame_id.clone_from(&input.frame_id);
+        }
+        Ok(work)
+    }
+
+    fn from_matched(ev: InputEvent, rectified: bool) -> Result<Self, DropReason> {
         match ev {
             SyncEvent::Frame {
                 image: (header, rgb),
@@ -88,7 +102,7 @@ impl FrameWork {
                 ..
             } => {
                 let detections = detections_from_msg(&dets);
-                Ok(match (rgb, camera_from_info(&info)) {
+                Ok(match (rgb, camera_from_info(&info, rectified)) {
                     (Ok(image), Ok(camera)) => FrameWork::Scorable {
                         header,
                         image,

@@ -14,7 +14,7 @@ use super::stats::Stats;
 use image::RgbImage;
 
 use crate::frontend::convert::{
-    camera_from_info, compressed_to_rgb, image_to_rgb, labels_from_image, InputError,
+    camera_from_info, compressed_to_rgb, image_to_rgb, labels_from_image, InputError, InputSettings,
 };
 use crate::frontend::frame::{push_paired, FrameWork, InputEvent, InputSync};
 use crate::mask::LabelImage;
@@ -46,6 +46,8 @@ pub(super) type InputStream<'a> = Pin<Box<dyn Stream<Item = Input> + 'a>>;
 /// The input side: state it owns while the node runs.
 pub(super) struct Intake {
     pub(super) sync: InputSync,
+    /// How camera inputs are read.
+    pub(super) input: InputSettings,
     /// Pairs detections with the segmenter's masks (parameter `masks`).
     pub(super) masks: Option<MaskPairing<Detection2DArray, LabelImage>>,
     pub(super) mailbox: Arc<Mailbox<Job, Job>>,
@@ -56,7 +58,7 @@ pub(super) struct Intake {
 impl Intake {
     pub(super) fn submit(&mut self, events: Vec<InputEvent>) {
         for ev in events {
-            let work = match FrameWork::from_event(ev) {
+            let work = match FrameWork::from_event(ev, &self.input) {
                 Ok(w) => w,
                 Err(reason) => {
                     self.stats.problem(
@@ -147,7 +149,7 @@ impl Intake {
             }
             Input::Info(info) => {
                 self.stats.received("camera_info");
-                if let Err(e) = camera_from_info(&info) {
+                if let Err(e) = camera_from_info(&info, self.input.rectified) {
                     self.stats.problem(e.name(), &e.to_string());
                 }
                 self.sync.push_info(info.header.stamp.to_nanos(), *info)

@@ -295,6 +295,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     );
     let sync = f.sync_config();
     let mut intake = Intake {
+        input: f.input_settings(),
         masks: f.masks.then(|| MaskPairing::new(sync.slop_ns, sync.queue)),
         sync: FrameSync::new(sync),
         mailbox: mailbox.clone(),

@@ -101,6 +101,11 @@ pub struct PipelineConfig {
     /// A repair hypothesis must score at most this multiple of the flagged pose's failure
     /// probability ([`crate::repair::Acceptance::max_ratio`]).
     pub repair_max_ratio: f64,
+    /// Detector class id → model-card object name or BOP id, applied before the lookup.
+    pub class_map: HashMap<String, String>,
+    /// Only these model-card objects are estimated (empty = all); any other detection is
+    /// [`Status::ExcludedClass`].
+    pub classes: Vec<String>,
 }
 
 impl PipelineConfig {
@@ -109,8 +114,10 @@ impl PipelineConfig {
     pub fn fingerprint(&self) -> String {
         let mut thresholds: Vec<_> = self.thresholds.iter().collect();
         thresholds.sort_by(|a, b| a.0.cmp(b.0));
+        let mut class_map: Vec<_> = self.class_map.iter().collect();
+        class_map.sort();
         format!(
-            "min_confidence={:?} pnp_weights={:?} tau_deg={:?} pnp={:?} thresholds={:?}{}{}",
+            "min_confidence={:?} pnp_weights={:?} tau_deg={:?} pnp={:?} thresholds={:?}{}{}{}",
             self.min_confidence,
             self.pnp_weights,
             self.tau_deg,
@@ -125,6 +132,11 @@ impl PipelineConfig {
             match self.repair {
                 RepairMode::Off => String::new(),
                 mode => format!(" repair={mode:?} max_ratio={:?}", self.repair_max_ratio),
+            },
+            if class_map.is_empty() && self.classes.is_empty() {
+                String::new()
+            } else {
+                format!(" class_map={class_map:?} classes={:?}", self.classes)
             }
         )
     }
@@ -141,6 +153,8 @@ impl Default for PipelineConfig {
             gate_translation: true,
             repair: RepairMode::Off,
             repair_max_ratio: crate::repair::DEFAULT_MAX_RATIO,
+            class_map: HashMap::new(),
+            classes: Vec::new(),
         }
     }
 }
@@ -294,19 +308,41 @@ impl Pipeline {
     pub fn process(&mut self, frame: &Frame<'_>) -> Result<Vec<ObjectResult>, NetworkError> {
         frame.image.check()?;
         let card = self.network.card();
-        let mut results: Vec<ObjectResult> = frame
+        // The detector's class ids as model-card objects (`class_map`).
+        let detections: Vec<Detection2D> = frame
             .detections
+            .iter()
+            .map(|d| Detection2D {
+                class_id: self
+                    .config
+                    .class_map
+                    .get(&d.class_id)
+                    .unwrap_or(&d.class_id)
+                    .clone(),
+                bbox_px: d.bbox_px,
+            })
+            .collect();
+        let mut results: Vec<ObjectResult> = detections
             .iter()
             .enumerate()
             .map(|(i, d)| ObjectResult::empty(i, d, card, Status::Ok))
             .collect();
         let mut requests = Vec::new();
         let mut owners = Vec::new();
-        for (i, d) in frame.detections.iter().enumerate() {
+        for (i, d) in detections.iter().enumerate() {
             let Ok(object) = self.network.object_index(&d.class_id) else {
                 results[i].status = Status::UnknownObject;
                 continue;
             };
+            if !self.config.classes.is_empty()
+                && !self.config.classes.iter().any(|c| {
+                    let o = &card.objects[object];
+                    *c == o.name || *c == o.id.to_string()
+                })
+            {
+                results[i].status = Status::ExcludedClass;
+                continue;
+            }
             if let Err(e) = CropWindow::from_box(
                 d.bbox_px,
                 card.crop.factor,

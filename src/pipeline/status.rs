@@ -17,6 +17,8 @@ pub enum Status {
     NoDetector,
     /// The network does not know the object.
     UnknownObject,
+    /// The object is not in the `classes` allow-list.
+    ExcludedClass,
     /// The box cannot be cropped (no area, off the image, non-finite).
     BadBox(CropError),
     /// Fewer than 4 keypoints above the confidence threshold.
@@ -109,6 +111,7 @@ impl Status {
             Status::Ok => "ok",
             Status::NoDetector => "no_detector",
             Status::UnknownObject => "unknown_object",
+            Status::ExcludedClass => "excluded_class",
             Status::BadBox(_) => "bad_box",
             Status::TooFewKeypoints => "too_few_keypoints",
             Status::PnpFailed(_) => "pnp_failed",
@@ -125,9 +128,11 @@ impl Status {
             Status::PnpFailed(e) => Some(e.to_string()),
             Status::FeatureFailed(e) => Some(e.to_string()),
             Status::BadInput { reason, detail } => Some(format!("{}: {detail}", reason.name())),
-            Status::Ok | Status::NoDetector | Status::UnknownObject | Status::TooFewKeypoints => {
-                None
-            }
+            Status::Ok
+            | Status::NoDetector
+            | Status::UnknownObject
+            | Status::ExcludedClass
+            | Status::TooFewKeypoints => None,
         }
     }
 }

@@ -560,3 +560,44 @@ fn the_verdict_needs_the_translation_detector_too() {
         assert_eq!(r.failed, Some(failed), "offset {offset}, gate {gate}");
     }
 }
+
+#[test]
+fn class_map_names_detector_ids_and_classes_excludes_the_rest() {
+    let cam = camera();
+    let config = PipelineConfig {
+        class_map: HashMap::from([("0".to_string(), "cube".to_string())]),
+        ..Default::default()
+    };
+    let yolo = |class: &str| Detection2D {
+        class_id: class.into(),
+        bbox_px: BOX,
+    };
+    let mut pipeline = Pipeline::new(placed(cam), config.clone());
+    let r = run(&mut pipeline, &cam, &[yolo("0"), yolo("7")]);
+    assert_eq!(
+        (r[0].status.clone(), r[0].obj_id),
+        (Status::NoDetector, Some(1))
+    );
+    assert_pose_is(&r[0], 1e-6, 1e-6);
+    assert_eq!(r[1].status, Status::UnknownObject);
+    for (classes, status) in [
+        (vec!["cube"], Status::NoDetector),
+        (vec!["1"], Status::NoDetector),
+        (vec!["sphere"], Status::ExcludedClass),
+    ] {
+        let config = PipelineConfig {
+            classes: classes.iter().map(|c| c.to_string()).collect(),
+            ..config.clone()
+        };
+        let r = run(&mut Pipeline::new(placed(cam), config), &cam, &[yolo("0")]);
+        assert_eq!(r[0].status, status, "{classes:?}");
+        assert_eq!(
+            r[0].status.name(),
+            if status == Status::ExcludedClass {
+                "excluded_class"
+            } else {
+                "no_detector"
+            }
+        );
+    }
+}
