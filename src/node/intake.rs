@@ -121,6 +121,12 @@ impl Intake {
     /// A received image, decoded or not: counted, timed, into the matcher.
     fn image(&mut self, header: Header, rgb: Result<RgbImage, InputError>) -> Vec<InputEvent> {
         self.stats.received("image");
+        let frame = if header.frame_id.is_empty() {
+            &self.input.frame_id
+        } else {
+            &header.frame_id
+        };
+        self.stats.camera_frame(frame);
         let stamp = header.stamp.to_nanos();
         self.received_at.insert(stamp, Instant::now());
         let rgb = rgb.map_err(|e| {

@@ -31,6 +31,9 @@ pub struct Stats {
     pub reestimate_suppressed: u64,
     received_at_period_start: BTreeMap<&'static str, u64>,
     published_at_period_start: u64,
+    problems_at_period_start: u64,
+    /// The camera's frame id (the diagnostics' `hardware_id`), once an image has named it.
+    camera_frame: String,
     latencies_ms: Vec<f64>,
     network_ms: Vec<f64>,
     logged: BTreeMap<String, Instant>,
@@ -68,9 +71,18 @@ impl Stats {
             reestimate_suppressed: 0,
             received_at_period_start: BTreeMap::new(),
             published_at_period_start: 0,
+            problems_at_period_start: 0,
+            camera_frame: String::new(),
             latencies_ms: Vec::new(),
             network_ms: Vec::new(),
             logged: BTreeMap::new(),
+        }
+    }
+
+    /// The camera frame of the images received (the diagnostics' `hardware_id`).
+    pub fn camera_frame(&mut self, frame_id: &str) {
+        if self.camera_frame != frame_id {
+            self.camera_frame = frame_id.to_string();
         }
     }
 
@@ -171,20 +183,25 @@ impl Stats {
             "uptime_s",
             format!("{:.1}", self.started.elapsed().as_secs_f64()),
         );
+        let total_problems: u64 = self.problems.values().sum();
         let (level, message) = if self.frames_published == self.published_at_period_start
             && self.received.values().sum::<u64>()
                 == self.received_at_period_start.values().sum::<u64>()
         {
             (DiagnosticStatus::STALE, "no input this period".to_string())
-        } else if self.problems.is_empty() {
+        } else if total_problems == self.problems_at_period_start {
+            // Judged per period: a warning clears once the problem stops.
             (DiagnosticStatus::OK, "running".to_string())
         } else {
-            let total: u64 = self.problems.values().sum();
             (
                 DiagnosticStatus::WARN,
-                format!("running; {total} inputs dropped or unusable since start"),
+                format!(
+                    "running; {} inputs dropped or unusable this period ({total_problems} since start)",
+                    total_problems - self.problems_at_period_start
+                ),
             )
         };
+        self.problems_at_period_start = total_problems;
         self.period_start = Instant::now();
         self.received_at_period_start = self.received.clone();
         self.published_at_period_start = self.frames_published;
@@ -199,7 +216,11 @@ impl Stats {
                 level,
                 name: format!("{node}: pose failure detection"),
                 message,
-                hardware_id: "metapose".into(),
+                hardware_id: if self.camera_frame.is_empty() {
+                    "metapose".into()
+                } else {
+                    self.camera_frame.clone()
+                },
                 values,
             }],
         }
@@ -222,12 +243,14 @@ mod tests {
     fn report_counts_problems_and_rates() {
         let mut s = Stats::new();
         s.received("image");
+        s.camera_frame("camera_color_optical_frame");
         s.problem("bad_image_size", "test");
         s.problem("bad_image_size", "test");
         s.published(Some(4.0), Some(3.0), ["ok", "no_detector"].into_iter());
         let d = s.report("/metapose", Time::default());
         let st = &d.status[0];
         assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert_eq!(st.hardware_id, "camera_color_optical_frame");
         let get = |k: &str| {
             st.values
                 .iter()
@@ -240,5 +263,28 @@ mod tests {
         // Next period: nothing came in.
         let d = s.report("/metapose", Time::default());
         assert_eq!(d.status[0].level, DiagnosticStatus::STALE);
+        // Then frames without problems: the warning has cleared; the counts stay.
+        s.received("image");
+        s.published(Some(4.0), Some(3.0), ["ok"].into_iter());
+        let st = s.report("/metapose", Time::default()).status.remove(0);
+        assert_eq!(
+            (st.level, st.message.as_str()),
+            (DiagnosticStatus::OK, "running")
+        );
+        assert!(st
+            .values
+            .iter()
+            .any(|v| v.key == "dropped.bad_image_size" && v.value == "2"));
+        // A new problem warns again, for this period.
+        s.received("image");
+        s.problem("stale_frame", "test");
+        let st = s.report("/metapose", Time::default()).status.remove(0);
+        assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert!(
+            st.message
+                .contains("1 inputs dropped or unusable this period (3 since start)"),
+            "{}",
+            st.message
+        );
     }
 }
