@@ -28,6 +28,7 @@ pub const LIVE_ONLY: &[&str] = &[
     "overlay",
     "diagnostics_period_s",
     "loopback_only",
+    "use_sim_time",
 ];
 
 /// A bad parameter, or a params file that cannot be read.
@@ -350,7 +351,7 @@ impl FrontendConfig {
     pub fn from_params_file(path: &Path) -> Result<Self, ConfigError> {
         let mut config = Self::default();
         for (name, v) in read_params_file(path, "/", "metapose")? {
-            if LIVE_ONLY.contains(&name.as_str()) {
+            if LIVE_ONLY.contains(&name.as_str()) || name.starts_with("qos_overrides.") {
                 continue;
             }
             config.set(&name, &v).map_err(|e| ConfigError::File {
@@ -669,6 +670,18 @@ mod tests {
         let c = FrontendConfig::from_params_file(&path).unwrap();
         assert_eq!(c.tau_deg, 10.0);
         assert_eq!(c.thresholds.get("ape"), Some(&0.25));
+        // A params file shared by a robot's nodes, with ROS 2's standard parameters, loads.
+        std::fs::write(
+            &path,
+            "/**:\n  ros__parameters:\n    use_sim_time: false\n    qos_overrides:\n      \
+             /tf:\n        publisher:\n          depth: 100\nmetapose:\n  ros__parameters:\n    \
+             tau_deg: 10.0\n",
+        )
+        .unwrap();
+        assert_eq!(
+            FrontendConfig::from_params_file(&path).unwrap().tau_deg,
+            10.0
+        );
         std::fs::write(&path, "metapose:\n  ros__parameters:\n    slop_sm: 1.0\n").unwrap();
         let e = FrontendConfig::from_params_file(&path).unwrap_err();
         assert!(e.to_string().contains("slop_sm"), "{e}");

@@ -178,6 +178,23 @@ impl NodeParams {
                 self.diagnostics_period_s = non_negative(name, v)?.max(0.05);
             }
             "loopback_only" => self.loopback_only = boolean(name, v)?,
+            // ROS 2's standard parameters, so that a params file shared by a robot's nodes
+            // loads. metapose stamps every output with its image's stamp and keeps no clock of
+            // its own to follow.
+            "use_sim_time" => {
+                if boolean(name, v)? {
+                    return Err(ConfigError::Value {
+                        name: name.into(),
+                        why: "true is not supported: metapose does not follow /clock (its outputs carry the image stamps)".into(),
+                    });
+                }
+            }
+            _ if name.starts_with("qos_overrides.") => {
+                tracing::info!(
+                    parameter = name,
+                    "qos_overrides are not applied: input_depth and output_depth set the QoS"
+                );
+            }
             _ => self.frontend.set(name, v)?,
         }
         Ok(())
@@ -255,6 +272,14 @@ mod tests {
         assert!(p.set("gate_policy", &Value::from("maybe")).is_err());
         assert!(p.set("tau_deg", &Value::from(".nan")).is_err());
         assert!(p.set("image_transport", &Value::from("jpeg")).is_err());
+        // ROS 2's standard parameters load; a clock metapose cannot follow is refused.
+        let e = p.set("use_sim_time", &Value::from(true)).unwrap_err();
+        assert!(e.to_string().contains("/clock"), "{e}");
+        p.set(
+            "qos_overrides./camera/image_raw.subscription.depth",
+            &Value::from(5),
+        )
+        .unwrap();
     }
 
     #[test]
@@ -267,11 +292,12 @@ mod tests {
             ("overlay", Value::from(true)),
             ("diagnostics_period_s", Value::from(2.0)),
             ("loopback_only", Value::from(true)),
+            ("use_sim_time", Value::from(false)),
         ] {
             assert!(crate::frontend::config::LIVE_ONLY.contains(&name), "{name}");
             p.set(name, &v).unwrap();
         }
-        assert_eq!(crate::frontend::config::LIVE_ONLY.len(), 6);
+        assert_eq!(crate::frontend::config::LIVE_ONLY.len(), 7);
         assert_eq!(p.frontend, FrontendConfig::default());
     }
 
