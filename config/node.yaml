@@ -47,6 +47,10 @@ metapose:
     input_is_rectified: false
     # Frame id for inputs whose header has none ("" = leave it empty).
     frame_id: ""
+    # Each accepted object as a TF frame <tf_prefix><object>_<detection index> under the
+    # image's frame, on /tf (replay writes the same /tf into its results bag).
+    publish_tf: true
+    tf_prefix: metapose_
     # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
     image_transport: raw
     # Frame matching: image ↔ detections within slop_ms; camera info within max age.

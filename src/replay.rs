@@ -35,6 +35,7 @@ use crate::pipeline::{ObjectResult, Pipeline};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 use crate::sync::{FrameSync, MaskPairing, SyncConfig};
 
@@ -51,6 +52,8 @@ pub struct OutputTopics {
     pub reestimate: String,
     /// `sensor_msgs/CompressedImage` (JPEG) overlays.
     pub overlay: String,
+    /// `tf2_msgs/TFMessage`: the accepted objects' frames.
+    pub tf: String,
 }
 
 impl Default for OutputTopics {
@@ -61,6 +64,7 @@ impl Default for OutputTopics {
             accepted: "/metapose/accepted".into(),
             reestimate: "/metapose/reestimate".into(),
             overlay: "/metapose/overlay/compressed".into(),
+            tf: "/tf".into(),
         }
     }
 }
@@ -83,6 +87,9 @@ pub struct ReplayOptions {
     pub records: bool,
     /// Which objects reach the accepted topic (as the node's `gate_policy`).
     pub gate: GatePolicy,
+    /// Accepted objects' TF frames prefix (as the node's `publish_tf`, `tf_prefix`); `None`:
+    /// no `/tf`.
+    pub tf_prefix: Option<String>,
     /// Least stamp time between two re-estimation requests for one object, s (as the node's
     /// `reestimate_cooldown_s`).
     pub reestimate_cooldown_s: f64,
@@ -99,6 +106,7 @@ impl ReplayOptions {
         OutputSettings {
             tau_deg,
             gate: self.gate,
+            tf_prefix: self.tf_prefix.clone(),
         }
     }
 }
@@ -117,6 +125,7 @@ impl ReplayOptions {
             symmetries: Symmetries::default(),
             records: true,
             gate: config.gate_policy,
+            tf_prefix: config.output_settings().tf_prefix,
             reestimate_cooldown_s: config.reestimate_cooldown_s,
             input: config.input_settings(),
         }
@@ -411,6 +420,7 @@ fn write_results(out: &Path, topics: &OutputTopics, rx: Receiver<Written>) -> Re
     let accepted = bag.channel::<Detection3DArray>(&topics.accepted)?;
     let reestimate = bag.channel::<ReestimationRequest>(&topics.reestimate)?;
     let overlay_ch = bag.channel::<CompressedImage>(&topics.overlay)?;
+    let tf = bag.channel::<TFMessage>(&topics.tf)?;
     let _ = bag.channel::<DiagnosticArray>("/diagnostics")?;
     for w in rx {
         let t = w.stamp_ns;
@@ -419,6 +429,9 @@ fn write_results(out: &Path, topics: &OutputTopics, rx: Receiver<Written>) -> Re
         bag.write(accepted, t, &w.outputs.accepted)?;
         for r in &w.outputs.reestimate {
             bag.write(reestimate, t, r)?;
+        }
+        if !w.outputs.tf.transforms.is_empty() {
+            bag.write(tf, t, &w.outputs.tf)?;
         }
         if let Some(img) = w.overlay.and_then(OverlayJob::encode) {
             bag.write(overlay_ch, t, &img)?;

@@ -19,9 +19,11 @@ use metapose::bag::{BagOptions, BagReader, BagWriter};
 use metapose::detector::risk::RiskTarget;
 use metapose::detector::DetectorFile;
 use metapose::ros::msgs::builtin_interfaces::Time;
+use metapose::ros::msgs::geometry_msgs::Transform;
 use metapose::ros::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use metapose::ros::msgs::std_msgs::Header;
+use metapose::ros::msgs::tf2_msgs::TFMessage;
 use metapose::ros::msgs::vision_msgs::{BoundingBox2D, Detection2DArray, Detection3DArray};
 
 fn tmp(name: &str) -> PathBuf {
@@ -75,11 +77,14 @@ fn drive_topics(
     let mut node = Proc::start("node", dir, d, &args);
     node.wait_for_log("metapose node running", Duration::from_secs(60));
     // The recorder must see the node's publishers before any output exists (volatile QoS).
-    for t in ["pose_failures", "detections_3d", "accepted", "reestimate"] {
-        rec.wait_for_log(
-            &format!("publisher found on /metapose/{t}"),
-            Duration::from_secs(60),
-        );
+    for t in [
+        "/metapose/pose_failures",
+        "/metapose/detections_3d",
+        "/metapose/accepted",
+        "/metapose/reestimate",
+        "/tf",
+    ] {
+        rec.wait_for_log(&format!("publisher found on {t}"), Duration::from_secs(60));
     }
     std::thread::sleep(Duration::from_secs(1));
     let play = Proc::start(
@@ -154,7 +159,7 @@ fn node_with_the_risk_gate_and_repair_answers_like_replay_with_them() {
             "--repair",
             "geometric",
         ],
-        "0.5",
+        "0.3",
     );
     let target = RiskTarget {
         risk: 0.1,
@@ -195,7 +200,8 @@ fn node_with_repair_answers_like_replay_with_it() {
         "node-repair",
         &["-p", "repair:=geometric", "-p", "tau_deg:=10.0"],
         &["--repair", "geometric", "--tau-deg", "10"],
-        "0.5",
+        // Slower than the others: two node tests share the cores with their replays.
+        "0.3",
     );
     let objects: Vec<_> = live
         .values()
@@ -390,6 +396,32 @@ fn node_answers_like_replay(
             format!("{offline:?}"),
             "{t} differs between node and replay"
         );
+    }
+    // One TF frame per accepted object, under the image's frame, at the accepted pose.
+    let live_tf = messages::<TFMessage>(&recorded, "/tf");
+    let offline_tf = messages::<TFMessage>(&replayed, "/tf");
+    assert_eq!(
+        format!("{live_tf:?}"),
+        format!("{offline_tf:?}"),
+        "/tf differs between node and replay"
+    );
+    let accepted = messages::<Detection3DArray>(&recorded, &topic("accepted"));
+    let frames: usize = live_tf.iter().map(|m| m.transforms.len()).sum();
+    assert_eq!(
+        frames,
+        accepted.iter().map(|a| a.detections.len()).sum::<usize>()
+    );
+    for (tf, a) in live_tf
+        .iter()
+        .zip(accepted.iter().filter(|a| !a.detections.is_empty()))
+    {
+        for (t, d) in tf.transforms.iter().zip(&a.detections) {
+            assert_eq!(t.header, a.header);
+            assert!(t
+                .child_frame_id
+                .starts_with(&format!("metapose_{}_", d.results[0].hypothesis.class_id)));
+            assert_eq!(t.transform, Transform::from(&d.results[0].pose.pose));
+        }
     }
     let live_requests: Vec<_> = messages::<ReestimationRequest>(&recorded, &topic("reestimate"));
     let offline_requests: Vec<_> = messages::<ReestimationRequest>(&replayed, &topic("reestimate"));

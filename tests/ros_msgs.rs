@@ -182,6 +182,19 @@ fn vision_and_diagnostic_messages_match_their_definitions() {
 }
 
 #[test]
+fn tf_messages_match_their_definitions() {
+    use metapose::ros::msgs::geometry_msgs::{Transform, TransformStamped};
+    use metapose::ros::msgs::tf2_msgs::TFMessage;
+    check(&TFMessage {
+        transforms: vec![TransformStamped {
+            header: header(),
+            child_frame_id: "metapose_can_2".into(),
+            transform: Transform::from(&pose(3.0)),
+        }],
+    });
+}
+
+#[test]
 fn metapose_messages_match_their_definitions() {
     check(&PoseFailureArray {
         header: header(),

@@ -122,6 +122,10 @@ pub struct FrontendConfig {
     pub input_is_rectified: bool,
     /// Frame id for inputs whose header has none (`frame_id`; "" = keep it empty).
     pub frame_id: String,
+    /// Publish each accepted object as a TF frame under the image's frame (`publish_tf`).
+    pub publish_tf: bool,
+    /// Prefix of those frames: `<tf_prefix><object>_<detection index>` (`tf_prefix`).
+    pub tf_prefix: String,
     /// Detector class id → model-card object (name or BOP id), e.g. a YOLO's `"0"` →
     /// `"drill"` (`class_map.<id>`); an id neither mapped nor in the card is `unknown_object`.
     pub class_map: BTreeMap<String, String>,
@@ -173,6 +177,8 @@ impl Default for FrontendConfig {
             repair_max_ratio: pipeline.repair_max_ratio,
             input_is_rectified: false,
             frame_id: String::new(),
+            publish_tf: true,
+            tf_prefix: "metapose_".into(),
             class_map: BTreeMap::new(),
             classes: Vec::new(),
             min_confidence: pipeline.min_confidence,
@@ -292,6 +298,8 @@ impl FrontendConfig {
             }
             "input_is_rectified" => self.input_is_rectified = boolean(name, v)?,
             "frame_id" => self.frame_id = text(name, v)?.into(),
+            "publish_tf" => self.publish_tf = boolean(name, v)?,
+            "tf_prefix" => self.tf_prefix = text(name, v)?.into(),
             "classes" => {
                 let list = v.as_sequence().ok_or_else(|| {
                     bad(
@@ -404,6 +412,7 @@ impl FrontendConfig {
         OutputSettings {
             tau_deg: self.tau_deg,
             gate: self.gate_policy,
+            tf_prefix: self.publish_tf.then(|| self.tf_prefix.clone()),
         }
     }
 

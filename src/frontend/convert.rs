@@ -11,10 +11,13 @@ use crate::camera::{Camera, CameraError, CameraInfoModel};
 use crate::geometry::Pose;
 use crate::keypoints::{ModelCard, ModelExtent};
 use crate::mask::LabelImage;
-use crate::ros::msgs::geometry_msgs::{self, PoseWithCovariance, Vector3};
+use crate::ros::msgs::geometry_msgs::{
+    self, PoseWithCovariance, Transform, TransformStamped, Vector3,
+};
 use crate::ros::msgs::metapose_msgs::{PoseFailure, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::std_msgs::Header;
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{
     BoundingBox2D, BoundingBox3D, Detection2DArray, Detection3D, Detection3DArray,
     ObjectHypothesis, ObjectHypothesisWithPose,
@@ -254,6 +257,8 @@ pub struct FrameOutputs {
     pub accepted: Detection3DArray,
     /// `~/reestimate`: one request per rejected or unscored object.
     pub reestimate: Vec<ReestimationRequest>,
+    /// `/tf`: one frame per accepted object (empty without `OutputSettings::tf_prefix`).
+    pub tf: TFMessage,
 }
 
 /// Which objects pass the gate to `~/accepted` (the grasp planner's feed).
@@ -282,12 +287,16 @@ impl std::str::FromStr for GatePolicy {
 }
 
 /// How results become output messages.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct OutputSettings {
     /// τ of the detectors, degrees (copied into every PoseFailure).
     pub tau_deg: f64,
     /// Who reaches `~/accepted`.
     pub gate: GatePolicy,
+    /// Each object that reaches `~/accepted` also becomes a TF frame
+    /// `<prefix><object>_<detection index>` under the image's frame (`publish_tf`,
+    /// `tf_prefix`); `None`: no TF.
+    pub tf_prefix: Option<String>,
 }
 
 /// The model's bounding box `extent` at `pose` (model → camera), camera frame, m.
@@ -332,8 +341,9 @@ pub fn frame_outputs(
             detections: Vec::new(),
         },
         reestimate: Vec::new(),
+        tf: TFMessage::default(),
     };
-    for (input, r) in inputs.iter().zip(results) {
+    for (index, (input, r)) in inputs.iter().zip(results).enumerate() {
         let verdict = match (&r.status, r.failed) {
             (Status::Ok, Some(false)) => PoseFailure::ACCEPTED,
             (Status::Ok, Some(true)) => PoseFailure::REJECTED,
@@ -403,6 +413,13 @@ pub fn frame_outputs(
                 && r.status == Status::NoDetector
                 && r.pose.is_some());
         if passes {
+            if let Some(prefix) = &settings.tf_prefix {
+                out.tf.transforms.push(TransformStamped {
+                    header: header.clone(),
+                    child_frame_id: format!("{prefix}{name}_{index}"),
+                    transform: Transform::from(&pose),
+                });
+            }
             out.accepted.detections.push(det3.clone());
         } else {
             out.reestimate.push(ReestimationRequest {

@@ -14,6 +14,7 @@ use crate::bag::{BagError, BagOptions, BagWriter, ChannelId};
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 use crate::ros::RosMessage;
 
@@ -52,6 +53,7 @@ pub fn node_output_topics(node: &str) -> Vec<(String, String)> {
             CompressedImage::TYPE_NAME.into(),
         ),
         ("/diagnostics".into(), DiagnosticArray::TYPE_NAME.into()),
+        ("/tf".into(), TFMessage::TYPE_NAME.into()),
     ]
 }
 
@@ -176,7 +178,7 @@ pub fn record(out: &Path, options: &RecordOptions) -> Result<RecordSummary, Reco
             };
             let (id, stream) = dispatch!(ty.as_str(), subscribe(ctx);
                 Image, CompressedImage, CameraInfo, Detection2DArray, Detection3DArray,
-                DiagnosticArray, PoseFailureArray, ReestimationRequest, GroundTruthArray)?;
+                DiagnosticArray, PoseFailureArray, ReestimationRequest, GroundTruthArray, TFMessage)?;
             topic_of.insert(id, topic.clone());
             streams.push(stream);
         }

@@ -247,6 +247,12 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         } else {
             None
         },
+        // TF's own QoS for /tf: reliable, volatile, keep last 100.
+        tf: if p.frontend.publish_tf {
+            Some(dds::publisher(&mut node, "/tf", dds::reliable_qos(100))?)
+        } else {
+            None
+        },
     };
     let spinner = node
         .spinner()

@@ -9,6 +9,7 @@ use crate::frontend::cooldown::Cooldown;
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::CompressedImage;
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::Detection3DArray;
 
 /// Per-detection statuses that mean bad input (counted as problems, not only as statuses).
@@ -21,6 +22,8 @@ pub(super) struct Outputs {
     pub(super) reestimate: Publisher<ReestimationRequest>,
     pub(super) diagnostics: Publisher<DiagnosticArray>,
     pub(super) overlay: Option<Publisher<CompressedImage>>,
+    /// `/tf`, when `publish_tf`.
+    pub(super) tf: Option<Publisher<TFMessage>>,
 }
 
 /// The output side: publishers, the re-estimation cooldown and the run's latency samples.
@@ -48,6 +51,16 @@ impl Publishing {
                 received,
                 network_ms,
             } => {
+                if let Some(tf) = self
+                    .out
+                    .tf
+                    .as_ref()
+                    .filter(|_| !outputs.tf.transforms.is_empty())
+                {
+                    if let Err(e) = tf.publish(outputs.tf) {
+                        stats.problem("publish_failed", &format!("tf: {e:?}"));
+                    }
+                }
                 let results = [
                     self.out
                         .detections_3d

@@ -55,6 +55,18 @@ const DEFINITIONS: &[(&str, &str)] = &[
         include_str!("interfaces/geometry_msgs/PoseWithCovariance.msg"),
     ),
     (
+        "geometry_msgs/Transform",
+        include_str!("interfaces/geometry_msgs/Transform.msg"),
+    ),
+    (
+        "geometry_msgs/TransformStamped",
+        include_str!("interfaces/geometry_msgs/TransformStamped.msg"),
+    ),
+    (
+        "tf2_msgs/TFMessage",
+        include_str!("interfaces/tf2_msgs/TFMessage.msg"),
+    ),
+    (
         "vision_msgs/Point2D",
         include_str!("interfaces/vision_msgs/Point2D.msg"),
     ),

@@ -50,6 +50,40 @@ impl Default for Quaternion {
     }
 }
 
+/// `geometry_msgs/Transform`: translation (m) and rotation of a child frame in its parent.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Transform {
+    /// Translation, m.
+    pub translation: Vector3,
+    /// Rotation.
+    pub rotation: Quaternion,
+}
+
+impl From<&Pose> for Transform {
+    /// The transform that places a frame at `pose` (its position and orientation in the parent).
+    fn from(pose: &Pose) -> Self {
+        Self {
+            translation: Vector3 {
+                x: pose.position.x,
+                y: pose.position.y,
+                z: pose.position.z,
+            },
+            rotation: pose.orientation,
+        }
+    }
+}
+
+/// `geometry_msgs/TransformStamped`: `child_frame_id` in `header.frame_id` at `header.stamp`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct TransformStamped {
+    /// Parent frame and stamp.
+    pub header: super::std_msgs::Header,
+    /// Child frame.
+    pub child_frame_id: String,
+    /// The child in the parent, m.
+    pub transform: Transform,
+}
+
 /// `geometry_msgs/Pose`: position (m) and orientation.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Pose {

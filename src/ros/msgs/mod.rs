@@ -8,4 +8,5 @@ pub mod geometry_msgs;
 pub mod metapose_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
+pub mod tf2_msgs;
 pub mod vision_msgs;

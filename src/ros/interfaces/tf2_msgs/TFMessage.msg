@@ -1,0 +1,2 @@
+# Transforms published on /tf and /tf_static.
+geometry_msgs/TransformStamped[] transforms
