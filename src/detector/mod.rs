@@ -424,14 +424,17 @@ impl DetectorFile {
         Ok(file)
     }
 
+    /// The rotation detector for τ (exact match, degrees), if the file has one.
+    pub fn rotation(&self, tau_deg: f64) -> Option<&Detector> {
+        self.detectors.iter().find(|d| d.tau_deg == tau_deg)
+    }
+
     /// The detector for τ (exact match, degrees).
     ///
     /// # Errors
     /// [`DetectorError::MissingTau`] when the file has none for τ.
     pub fn for_tau(&self, tau_deg: f64, path: &Path) -> Result<&Detector, DetectorError> {
-        self.detectors
-            .iter()
-            .find(|d| d.tau_deg == tau_deg)
+        self.rotation(tau_deg)
             .ok_or_else(|| DetectorError::MissingTau {
                 path: path.display().to_string(),
                 tau_deg,

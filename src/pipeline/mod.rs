@@ -258,11 +258,7 @@ impl Pipeline {
                 out.insert(object.clone(), GateDecision::Explicit);
                 continue;
             }
-            let Some(det) = file
-                .detectors
-                .iter()
-                .find(|d| d.tau_deg == self.config.tau_deg)
-            else {
+            let Some(det) = file.rotation(self.config.tau_deg) else {
                 continue;
             };
             let decision = match &det.calibration {
@@ -500,14 +496,10 @@ impl Pipeline {
                 }
             }
         }
-        let Some(file) = self.detectors.get(&obj.name) else {
-            r.status = Status::NoDetector;
-            return;
-        };
-        let Some(det) = file
+        let Some((file, det)) = self
             .detectors
-            .iter()
-            .find(|d| d.tau_deg == self.config.tau_deg)
+            .get(&obj.name)
+            .and_then(|f| Some((f, f.rotation(self.config.tau_deg)?)))
         else {
             r.status = Status::NoDetector;
             return;
