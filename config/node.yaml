@@ -51,8 +51,19 @@ metapose:
     # image's frame, on /tf (replay writes the same /tf into its results bag).
     publish_tf: true
     tf_prefix: metapose_
+    # Also publish the accepted objects in this frame (e.g. base_link) on ~/accepted_in_target,
+    # looked up through /tf and /tf_static at the image's stamp ("" = off). A frame whose
+    # transform is missing gets no message there and is counted (tf_* in /diagnostics); the
+    # camera-frame outputs never wait for TF.
+    target_frame: ""
+    # ~/markers (visualization_msgs/MarkerArray): per object a box of its model extent at the
+    # pose, green accepted / red rejected / grey unscored, and a label "class p=0.12".
+    publish_markers: true
     # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
     image_transport: raw
+    # camera_info durability: volatile, or transient_local for a driver that publishes its
+    # camera info once, latched.
+    camera_info_durability: volatile
     # Frame matching: image ↔ detections within slop_ms; camera info within max age.
     slop_ms: 5.0
     max_camera_info_age_ms: 1000.0

@@ -76,6 +76,25 @@ impl Pose {
         self.rotation * x_model + self.translation_mm
     }
 
+    /// The identity transform.
+    pub fn identity() -> Self {
+        Self::new(Matrix3::identity(), Vector3::zeros())
+    }
+
+    /// `self ∘ inner`: first `inner` (source → middle), then `self` (middle → target).
+    pub fn compose(&self, inner: &Pose) -> Pose {
+        Pose::new(
+            self.rotation * inner.rotation,
+            self.rotation * inner.translation_mm + self.translation_mm,
+        )
+    }
+
+    /// The inverse transform (target → source); the rotation is taken as orthonormal.
+    pub fn inverse(&self) -> Pose {
+        let rt = self.rotation.transpose();
+        Pose::new(rt, -(rt * self.translation_mm))
+    }
+
     /// True when every entry is finite.
     pub fn is_finite(&self) -> bool {
         self.rotation.iter().all(|v| v.is_finite())

@@ -47,3 +47,4 @@ pub mod ros;
 pub mod sync;
 #[cfg(feature = "render")]
 pub mod synth;
+pub mod tf;

@@ -29,6 +29,7 @@ use crate::frontend::dataset::{record_for, InstanceTruth, Sighting, Symmetries};
 use crate::frontend::frame::{
     axis_lengths_mm, push_paired, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame,
 };
+use crate::frontend::target::accepted_in_target;
 use crate::keypoints::ModelCard;
 use crate::mask::LabelImage;
 use crate::pipeline::{ObjectResult, Pipeline};
@@ -37,7 +38,9 @@ use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, Reesti
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+use crate::ros::msgs::visualization_msgs::MarkerArray;
 use crate::sync::{FrameSync, MaskPairing, SyncConfig};
+use crate::tf::TransformBuffer;
 
 /// Output topic names (the node's, under its namespace `/metapose`).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -54,6 +57,10 @@ pub struct OutputTopics {
     pub overlay: String,
     /// `tf2_msgs/TFMessage`: the accepted objects' frames.
     pub tf: String,
+    /// `visualization_msgs/MarkerArray`.
+    pub markers: String,
+    /// `vision_msgs/Detection3DArray`, accepted only, in the target frame.
+    pub accepted_in_target: String,
 }
 
 impl Default for OutputTopics {
@@ -65,6 +72,8 @@ impl Default for OutputTopics {
             reestimate: "/metapose/reestimate".into(),
             overlay: "/metapose/overlay/compressed".into(),
             tf: "/tf".into(),
+            markers: "/metapose/markers".into(),
+            accepted_in_target: "/metapose/accepted_in_target".into(),
         }
     }
 }
@@ -98,6 +107,11 @@ pub struct ReplayOptions {
     pub masks: bool,
     /// How camera inputs are read (as the node's `input_is_rectified`, `frame_id`).
     pub input: InputSettings,
+    /// Write `~/markers` (as the node's `publish_markers`).
+    pub markers: bool,
+    /// Also write the accepted objects in this frame, through the bag's `/tf` and `/tf_static`
+    /// (as the node's `target_frame`).
+    pub target_frame: Option<String>,
 }
 
 impl ReplayOptions {
@@ -107,6 +121,7 @@ impl ReplayOptions {
             tau_deg,
             gate: self.gate,
             tf_prefix: self.tf_prefix.clone(),
+            markers: self.markers,
         }
     }
 }
@@ -128,6 +143,8 @@ impl ReplayOptions {
             tf_prefix: config.output_settings().tf_prefix,
             reestimate_cooldown_s: config.reestimate_cooldown_s,
             input: config.input_settings(),
+            markers: config.publish_markers,
+            target_frame: config.target_frame().map(str::to_string),
         }
     }
 }
@@ -154,6 +171,9 @@ pub struct ReplaySummary {
     pub skipped: BTreeMap<String, u64>,
     /// Images without detections, by reason.
     pub dropped_images: BTreeMap<String, u64>,
+    /// Frames whose accepted objects could not be put in the target frame, by TF lookup
+    /// failure (`tf_unknown_frame`, `tf_not_connected`, `tf_extrapolation`).
+    pub tf_missing: BTreeMap<String, u64>,
     /// Where and why reading stopped early, when the bag is damaged.
     pub damage: Option<String>,
     /// Wall time of the whole replay (bag open to results bag closed; the model was loaded
@@ -243,6 +263,7 @@ enum Work {
 struct Written {
     stamp_ns: u64,
     outputs: FrameOutputs,
+    in_target: Option<Detection3DArray>,
     overlay: Option<OverlayJob>,
 }
 
@@ -401,6 +422,34 @@ fn decode_or_skip<T: crate::ros::RosMessage>(
     }
 }
 
+/// Every transform of the bag's `/tf` and `/tf_static`, for `target_frame` (read before the
+/// replay, so that a frame's lookup sees the transforms around its stamp as a live node would
+/// once they have arrived); refused transforms are counted in `skipped` as `bad_transform`.
+fn read_transforms(
+    path: &Path,
+    topics: &Topics,
+    skipped: &mut BTreeMap<String, u64>,
+) -> TransformBuffer {
+    let mut tf = TransformBuffer::new(u64::MAX);
+    let Ok(reader) = BagReader::open(path) else {
+        return tf;
+    };
+    for m in reader {
+        let Ok(m) = m else { break };
+        let is_static = *m.topic == *topics.tf_static;
+        if !is_static && *m.topic != *topics.tf {
+            continue;
+        }
+        if let Some(msg) = decode_or_skip::<TFMessage>(&m, skipped) {
+            for e in tf.insert_message(&msg, is_static) {
+                tracing::warn!(error = %e, "transform not used");
+                bump(skipped, "bad_transform");
+            }
+        }
+    }
+    tf
+}
+
 /// Turns a sync event into work; false when the pipeline thread has gone.
 fn forward(ev: InputEvent, st: &mut ReaderState, tx: &SyncSender<Work>) -> bool {
     match FrameWork::from_event(ev, &st.input) {
@@ -421,6 +470,8 @@ fn write_results(out: &Path, topics: &OutputTopics, rx: Receiver<Written>) -> Re
     let reestimate = bag.channel::<ReestimationRequest>(&topics.reestimate)?;
     let overlay_ch = bag.channel::<CompressedImage>(&topics.overlay)?;
     let tf = bag.channel::<TFMessage>(&topics.tf)?;
+    let markers = bag.channel::<MarkerArray>(&topics.markers)?;
+    let in_target = bag.channel::<Detection3DArray>(&topics.accepted_in_target)?;
     let _ = bag.channel::<DiagnosticArray>("/diagnostics")?;
     for w in rx {
         let t = w.stamp_ns;
@@ -432,6 +483,12 @@ fn write_results(out: &Path, topics: &OutputTopics, rx: Receiver<Written>) -> Re
         }
         if !w.outputs.tf.transforms.is_empty() {
             bag.write(tf, t, &w.outputs.tf)?;
+        }
+        if !w.outputs.markers.markers.is_empty() {
+            bag.write(markers, t, &w.outputs.markers)?;
+        }
+        if let Some(m) = &w.in_target {
+            bag.write(in_target, t, m)?;
         }
         if let Some(img) = w.overlay.and_then(OverlayJob::encode) {
             bag.write(overlay_ch, t, &img)?;
@@ -462,6 +519,11 @@ pub fn replay(
     let mut cooldown = Cooldown::new(options.reestimate_cooldown_s);
     let mut truths: BTreeMap<u64, GroundTruthArray> = BTreeMap::new();
     let mut pending: BTreeMap<u64, Vec<(Sighting, InputDetection, ObjectResult)>> = BTreeMap::new();
+    let mut tf_skipped = BTreeMap::new();
+    let transforms = options
+        .target_frame
+        .as_ref()
+        .map(|_| read_transforms(input, &options.topics, &mut tf_skipped));
     let written = std::thread::scope(|s| -> Result<(), ReplayError> {
         let topics = options.topics.clone();
         let reading = (options.sync, options.masks, options.input.clone());
@@ -495,6 +557,9 @@ pub fn replay(
                     } => {
                         result.summary.messages_read = messages;
                         result.summary.skipped = skipped;
+                        for (k, v) in std::mem::take(&mut tf_skipped) {
+                            *result.summary.skipped.entry(k).or_default() += v;
+                        }
                         result.summary.dropped_images = dropped_images;
                         result.summary.damage = damage;
                         break;
@@ -523,6 +588,18 @@ pub fn replay(
                     0.0,
                 );
                 outputs.reestimate = cooldown.filter(std::mem::take(&mut outputs.reestimate)).0;
+                let in_target = match (&options.target_frame, &transforms) {
+                    (Some(frame), Some(tf)) => {
+                        match accepted_in_target(&outputs.accepted, frame, tf) {
+                            Ok(m) => Some(m),
+                            Err(e) => {
+                                bump(&mut result.summary.tf_missing, e.reason());
+                                None
+                            }
+                        }
+                    }
+                    _ => None,
+                };
                 for r in &ran.results {
                     result.summary.detections += 1;
                     bump(&mut result.summary.statuses, r.status.name());
@@ -565,6 +642,7 @@ pub fn replay(
                     .send(Written {
                         stamp_ns: stamp,
                         outputs,
+                        in_target,
                         overlay,
                     })
                     .is_err()

@@ -455,3 +455,168 @@ fn bad_inputs_leave_as_unscored_results_with_reasons_and_are_counted() {
         );
     }
 }
+
+/// The camera pose the TF test gives image `k` (in frame order): world → camera.
+fn world_to_camera(k: usize) -> metapose::geometry::Pose {
+    let axis = nalgebra::Vector3::new(1.0, 2.0, 3.0).normalize();
+    metapose::geometry::Pose::new(
+        metapose::geometry::axis_angle(axis, (10.0 * (k + 1) as f64).to_radians()),
+        nalgebra::Vector3::new(100.0 * k as f64, -50.0, 300.0),
+    )
+}
+
+#[test]
+fn with_target_frame_the_accepted_poses_are_the_camera_poses_moved_by_tf() {
+    use metapose::ros::msgs::vision_msgs::Detection3DArray;
+    let s = setup();
+    // The testbed with camera poses of our own (BOP cam_R_w2c / cam_t_w2c), and none for the
+    // very first image: its stamp is before every transform, so it cannot be put in the world.
+    let data = s.dir.join("data-tf");
+    let _ = std::fs::remove_dir_all(&data);
+    let cp = Command::new("cp")
+        .args(["-r", s.data.to_str().unwrap(), data.to_str().unwrap()])
+        .status()
+        .unwrap();
+    assert!(cp.success());
+    let mut scenes: Vec<PathBuf> = std::fs::read_dir(data.join("test"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("scene_camera.json").exists())
+        .collect();
+    scenes.sort();
+    let mut k = 0;
+    for scene in &scenes {
+        let path = scene.join("scene_camera.json");
+        let mut cams: BTreeMap<u32, Value> = serde_json::from_str::<BTreeMap<String, Value>>(
+            &std::fs::read_to_string(&path).unwrap(),
+        )
+        .unwrap()
+        .into_iter()
+        .map(|(im, v)| (im.parse().unwrap(), v))
+        .collect();
+        for cam in cams.values_mut() {
+            let o = cam.as_object_mut().unwrap();
+            if k > 0 {
+                let p = world_to_camera(k);
+                o.insert(
+                    "cam_R_w2c".into(),
+                    serde_json::json!(p.rotation_row_major()),
+                );
+                o.insert(
+                    "cam_t_w2c".into(),
+                    serde_json::json!(p.translation_list_mm()),
+                );
+            } else {
+                o.remove("cam_R_w2c");
+                o.remove("cam_t_w2c");
+            }
+            k += 1;
+        }
+        let text: BTreeMap<String, Value> = cams
+            .into_iter()
+            .map(|(im, v)| (im.to_string(), v))
+            .collect();
+        std::fs::write(&path, serde_json::to_string(&text).unwrap()).unwrap();
+    }
+    let bag = s.dir.join("tf.mcap");
+    ok(&[
+        "bag",
+        "from-bop",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        bag.to_str().unwrap(),
+        "--box-centre-noise",
+        "0",
+        "--box-scale-noise",
+        "0",
+    ]);
+    // The shipped network (it poses most objects) and no detectors: with allow_no_detector
+    // every posed object reaches ~/accepted.
+    let params = s.dir.join("params-tf.yaml");
+    std::fs::write(
+        &params,
+        "metapose:\n  ros__parameters:\n    target_frame: world\n    gate_policy: allow_no_detector\n    detectors: no-detectors-here\n",
+    )
+    .unwrap();
+    let out = s.dir.join("tf-results.mcap");
+    let run = metapose(&[
+        "replay",
+        bag.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--params-file",
+        params.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let summary: Value = serde_json::from_slice(&run.stdout).unwrap();
+
+    // Stamp → image order, from the input bag.
+    let order: BTreeMap<u64, usize> = detections_in(&bag)
+        .iter()
+        .enumerate()
+        .map(|(k, d)| (d.header.stamp.to_nanos(), k))
+        .collect();
+    let read = |topic: &str| -> BTreeMap<u64, Detection3DArray> {
+        BagReader::open(&out)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| &*m.topic == topic)
+            .map(|m| m.decode::<Detection3DArray>().unwrap())
+            .map(|a| (a.header.stamp.to_nanos(), a))
+            .collect()
+    };
+    let accepted = read("/metapose/accepted");
+    let in_world = read("/metapose/accepted_in_target");
+    let first = *order.keys().next().unwrap();
+    let n_first = accepted[&first].detections.len();
+    assert!(
+        accepted.values().map(|a| a.detections.len()).sum::<usize>() > n_first,
+        "some accepted objects after the first image"
+    );
+    let mut checked = 0;
+    for (stamp, a) in &accepted {
+        let Some(w) = in_world.get(stamp) else {
+            assert_eq!(*stamp, first, "only the first image has no transform");
+            continue;
+        };
+        assert_eq!(w.header.frame_id, "world");
+        assert_eq!(w.detections.len(), a.detections.len());
+        let world_from_camera = world_to_camera(order[stamp]).inverse();
+        for (dw, dc) in w.detections.iter().zip(&a.detections) {
+            assert_eq!(dw.id, dc.id);
+            let pc = dc.results[0].pose.pose.to_pose_mm().unwrap();
+            let pw = dw.results[0].pose.pose.to_pose_mm().unwrap();
+            let expect = world_from_camera.compose(&pc);
+            assert!(
+                (pw.translation_mm - expect.translation_mm).norm() < 1e-6,
+                "{} vs {} (image {})",
+                pw.translation_mm,
+                expect.translation_mm,
+                order[stamp]
+            );
+            assert!((pw.rotation - expect.rotation).norm() < 1e-9);
+            checked += 1;
+        }
+    }
+    assert!(checked > 0);
+    // The first image's objects were accepted but cannot be put in the world: counted, not fatal.
+    assert!(n_first > 0);
+    assert_eq!(summary["tf_missing"]["tf_extrapolation"], 1);
+    // Markers: one array per frame, starting with DELETEALL.
+    let markers: Vec<_> = BagReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| &*m.topic == "/metapose/markers")
+        .map(|m| {
+            m.decode::<metapose::ros::msgs::visualization_msgs::MarkerArray>()
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(markers.len(), order.len());
+    assert!(markers.iter().all(|m| m.markers[0].action == 3));
+}

@@ -195,6 +195,55 @@ fn tf_messages_match_their_definitions() {
 }
 
 #[test]
+fn marker_messages_match_their_definitions() {
+    use metapose::ros::msgs::std_msgs::ColorRGBA;
+    use metapose::ros::msgs::visualization_msgs::{Marker, MarkerArray, MeshFile, UVCoordinate};
+    check(&MarkerArray {
+        markers: vec![
+            Marker {
+                header: header(),
+                ns: "metapose".into(),
+                action: Marker::DELETEALL,
+                ..Default::default()
+            },
+            Marker {
+                header: header(),
+                ns: "metapose".into(),
+                id: 3,
+                kind: Marker::CUBE,
+                action: Marker::ADD,
+                pose: pose(2.0),
+                scale: Vector3 {
+                    x: 0.1,
+                    y: 0.2,
+                    z: 0.3,
+                },
+                color: ColorRGBA {
+                    r: 0.5,
+                    g: 0.25,
+                    b: 0.125,
+                    a: 1.0,
+                },
+                lifetime: metapose::ros::msgs::builtin_interfaces::Duration { sec: 1, nanosec: 5 },
+                frame_locked: true,
+                points: vec![Default::default()],
+                colors: vec![ColorRGBA::default()],
+                texture_resource: "embedded://t".into(),
+                uv_coordinates: vec![UVCoordinate { u: 0.5, v: 0.25 }],
+                text: "can p=0.12".into(),
+                mesh_resource: "package://m/can.ply".into(),
+                mesh_file: MeshFile {
+                    filename: "can.ply".into(),
+                    data: vec![1, 2, 3],
+                },
+                mesh_use_embedded_materials: true,
+                ..Default::default()
+            },
+        ],
+    });
+}
+
+#[test]
 fn metapose_messages_match_their_definitions() {
     check(&PoseFailureArray {
         header: header(),

@@ -1,7 +1,8 @@
 //! A BOP dataset as a ROS 2 bag: per image a `sensor_msgs/Image` (rgb8) or
 //! `CompressedImage` (JPEG), its `CameraInfo`, the boxes of the simulated 2D detector as a
 //! `vision_msgs/Detection2DArray`, and the ground truth as `metapose_msgs/GroundTruthArray`,
-//! all with the same stamp, so that the bag alone is enough to replay and evaluate.
+//! all with the same stamp, so that the bag alone is enough to replay and evaluate. Images with
+//! a camera pose (`cam_R_w2c`, `cam_t_w2c`) also put the camera in the world on `/tf`.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -11,10 +12,11 @@ use crate::bop::boxes::{simulated_boxes, BoxNoise, SimulatedBox};
 use crate::bop::{BopDataset, BopError, BopFrame, ReadOptions};
 use crate::mask::LabelImage;
 use crate::ros::msgs::builtin_interfaces::Time;
-use crate::ros::msgs::geometry_msgs::Pose;
+use crate::ros::msgs::geometry_msgs::{Pose, Transform, TransformStamped};
 use crate::ros::msgs::metapose_msgs::{GroundTruthArray, ObjectGroundTruth};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::std_msgs::Header;
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{
     BoundingBox2D, Detection2D, Detection2DArray, ObjectHypothesis, ObjectHypothesisWithPose,
 };
@@ -35,6 +37,10 @@ pub struct Topics {
     /// An external segmenter's instance labels (`sensor_msgs/Image`, mono16; label `i + 1` =
     /// detection `i` of the same stamp).
     pub masks: String,
+    /// `tf2_msgs/TFMessage`: dynamic transforms (the camera in the world).
+    pub tf: String,
+    /// `tf2_msgs/TFMessage`: static transforms.
+    pub tf_static: String,
 }
 
 impl Default for Topics {
@@ -46,6 +52,8 @@ impl Default for Topics {
             detections: "/detections".into(),
             ground_truth: "/ground_truth".into(),
             masks: "/segmentation".into(),
+            tf: "/tf".into(),
+            tf_static: "/tf_static".into(),
         }
     }
 }
@@ -65,6 +73,9 @@ pub struct FromBopOptions {
     pub period_ns: u64,
     /// The camera's optical frame id.
     pub frame_id: String,
+    /// Parent frame of the camera on `/tf`, for images with a camera pose (`cam_R_w2c`,
+    /// `cam_t_w2c`).
+    pub world_frame: String,
     /// Stop after this many images.
     pub max_images: Option<usize>,
     /// Only these scenes (all when `None`).
@@ -83,6 +94,7 @@ impl Default for FromBopOptions {
             start_ns: 1_765_000_000_000_000_000,
             period_ns: 100_000_000,
             frame_id: "camera_color_optical_frame".into(),
+            world_frame: "world".into(),
             max_images: None,
             scenes: None,
             masks: false,
@@ -142,6 +154,7 @@ pub fn write_bag(
     let info_ch = bag.channel::<CameraInfo>(&t.camera_info)?;
     let det_ch = bag.channel::<Detection2DArray>(&t.detections)?;
     let gt_ch = bag.channel::<GroundTruthArray>(&t.ground_truth)?;
+    let tf_ch = bag.channel::<TFMessage>(&t.tf)?;
     let mask_ch = if options.masks {
         Some(bag.channel::<Image>(&t.masks)?)
     } else {
@@ -163,6 +176,20 @@ pub fn write_bag(
             stamp: Time::from_nanos(stamp_ns),
             frame_id: options.frame_id.clone(),
         };
+        // The camera in the world first, so that a subscriber has it when the image comes.
+        if let Some(w2c) = &frame.world_to_camera {
+            let tf = TFMessage {
+                transforms: vec![TransformStamped {
+                    header: Header {
+                        stamp: header.stamp,
+                        frame_id: options.world_frame.clone(),
+                    },
+                    child_frame_id: options.frame_id.clone(),
+                    transform: Transform::from_pose_mm(&w2c.inverse()),
+                }],
+            };
+            bag.write(tf_ch, stamp_ns, &tf)?;
+        }
         if options.compressed {
             bag.write(image_ch, stamp_ns, &jpeg_message(&frame, &header)?)?;
         } else {

@@ -29,6 +29,7 @@ pub const LIVE_ONLY: &[&str] = &[
     "diagnostics_period_s",
     "loopback_only",
     "use_sim_time",
+    "camera_info_durability",
 ];
 
 /// A bad parameter, or a params file that cannot be read.
@@ -126,6 +127,12 @@ pub struct FrontendConfig {
     pub publish_tf: bool,
     /// Prefix of those frames: `<tf_prefix><object>_<detection index>` (`tf_prefix`).
     pub tf_prefix: String,
+    /// Also publish the accepted objects in this frame through TF (`target_frame`, e.g.
+    /// `base_link`; "" = off): `~/accepted_in_target`.
+    pub target_frame: String,
+    /// Publish `~/markers`: a box and a label per posed object, coloured by verdict
+    /// (`publish_markers`).
+    pub publish_markers: bool,
     /// Detector class id → model-card object (name or BOP id), e.g. a YOLO's `"0"` →
     /// `"drill"` (`class_map.<id>`); an id neither mapped nor in the card is `unknown_object`.
     pub class_map: BTreeMap<String, String>,
@@ -179,6 +186,8 @@ impl Default for FrontendConfig {
             frame_id: String::new(),
             publish_tf: true,
             tf_prefix: "metapose_".into(),
+            target_frame: String::new(),
+            publish_markers: true,
             class_map: BTreeMap::new(),
             classes: Vec::new(),
             min_confidence: pipeline.min_confidence,
@@ -300,6 +309,10 @@ impl FrontendConfig {
             "frame_id" => self.frame_id = text(name, v)?.into(),
             "publish_tf" => self.publish_tf = boolean(name, v)?,
             "tf_prefix" => self.tf_prefix = text(name, v)?.into(),
+            "target_frame" => {
+                self.target_frame = text(name, v)?.trim_start_matches('/').into();
+            }
+            "publish_markers" => self.publish_markers = boolean(name, v)?,
             "classes" => {
                 let list = v.as_sequence().ok_or_else(|| {
                     bad(
@@ -399,6 +412,11 @@ impl FrontendConfig {
         }
     }
 
+    /// The frame `~/accepted_in_target` is in, when `target_frame` is set.
+    pub fn target_frame(&self) -> Option<&str> {
+        (!self.target_frame.is_empty()).then_some(self.target_frame.as_str())
+    }
+
     /// How camera inputs are read.
     pub fn input_settings(&self) -> InputSettings {
         InputSettings {
@@ -413,6 +431,7 @@ impl FrontendConfig {
             tau_deg: self.tau_deg,
             gate: self.gate_policy,
             tf_prefix: self.publish_tf.then(|| self.tf_prefix.clone()),
+            markers: self.publish_markers,
         }
     }
 

@@ -8,6 +8,7 @@
 use image::RgbImage;
 
 use crate::camera::{Camera, CameraError, CameraInfoModel};
+use crate::frontend::markers::{frame_markers, MarkedObject};
 use crate::geometry::Pose;
 use crate::keypoints::{ModelCard, ModelExtent};
 use crate::mask::LabelImage;
@@ -22,6 +23,7 @@ use crate::ros::msgs::vision_msgs::{
     BoundingBox2D, BoundingBox3D, Detection2DArray, Detection3D, Detection3DArray,
     ObjectHypothesis, ObjectHypothesisWithPose,
 };
+use crate::ros::msgs::visualization_msgs::MarkerArray;
 
 /// Why an input message could not be used.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -259,6 +261,9 @@ pub struct FrameOutputs {
     pub reestimate: Vec<ReestimationRequest>,
     /// `/tf`: one frame per accepted object (empty without `OutputSettings::tf_prefix`).
     pub tf: TFMessage,
+    /// `~/markers`: DELETEALL, then a box and a label per posed object (empty without
+    /// `OutputSettings::markers`).
+    pub markers: MarkerArray,
 }
 
 /// Which objects pass the gate to `~/accepted` (the grasp planner's feed).
@@ -297,6 +302,8 @@ pub struct OutputSettings {
     /// `<prefix><object>_<detection index>` under the image's frame (`publish_tf`,
     /// `tf_prefix`); `None`: no TF.
     pub tf_prefix: Option<String>,
+    /// Build `~/markers` (`publish_markers`).
+    pub markers: bool,
 }
 
 /// The model's bounding box `extent` at `pose` (model → camera), camera frame, m.
@@ -342,7 +349,9 @@ pub fn frame_outputs(
         },
         reestimate: Vec::new(),
         tf: TFMessage::default(),
+        markers: MarkerArray::default(),
     };
+    let mut marked = Vec::with_capacity(if settings.markers { results.len() } else { 0 });
     for (index, (input, r)) in inputs.iter().zip(results).enumerate() {
         let verdict = match (&r.status, r.failed) {
             (Status::Ok, Some(false)) => PoseFailure::ACCEPTED,
@@ -358,6 +367,16 @@ pub fn frame_outputs(
             .unwrap_or_default();
         let extent = object.and_then(|o| o.extent_mm);
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
+        if settings.markers {
+            marked.push(MarkedObject {
+                name: object.map_or("", |o| o.name.as_str()),
+                verdict,
+                p_fail: r.p_fail.unwrap_or(f64::NAN),
+                status: r.status.name(),
+                pose: r.pose.as_ref(),
+                extent: object.and_then(|o| o.extent_mm.as_ref()),
+            });
+        }
         let reason = r.status.reason().unwrap_or_default();
         let p = r.p_fail.unwrap_or(f64::NAN);
         out.failures.objects.push(PoseFailure {
@@ -441,6 +460,9 @@ pub fn frame_outputs(
             });
         }
         out.detections_3d.detections.push(det3);
+    }
+    if settings.markers {
+        out.markers = frame_markers(header, &marked);
     }
     out
 }

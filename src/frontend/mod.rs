@@ -7,6 +7,8 @@
 //! - [`convert`]: ROS messages ↔ pipeline types (metres ↔ millimetres, quaternions, boxes),
 //! - [`frame`]: a matched frame → pipeline work → results and outputs,
 //! - [`cooldown`]: per-object cooldown of re-estimation requests,
+//! - [`markers`]: `~/markers` for RViz and Foxglove,
+//! - [`target`]: the accepted objects in `target_frame` through TF,
 //! - [`dataset`]: the pipeline over a BOP split, one evaluation record per ground-truth object,
 //! - [`evaluation`]: `metapose eval` (records cached, conformal calibration, protocol, report).
 
@@ -21,3 +23,5 @@ pub mod dataset;
 pub mod evaluation;
 #[cfg(feature = "onnx")]
 pub mod frame;
+pub mod markers;
+pub mod target;

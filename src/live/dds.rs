@@ -135,6 +135,12 @@ pub fn reliable_qos(depth: usize) -> QosProfile {
     })
 }
 
+/// Reliable, transient local, keep last `depth`: latched data (`/tf_static`, a camera info
+/// published once); a late subscriber still receives the last `depth` samples.
+pub fn latched_qos(depth: usize) -> QosProfile {
+    reliable_qos(depth).durability(ros2_client::qos::Durability::TransientLocal)
+}
+
 fn topic_of(
     node: &mut Node,
     resolved: &str,

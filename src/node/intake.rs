@@ -21,6 +21,7 @@ use crate::mask::LabelImage;
 use crate::pipeline::{InputReason, Status};
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::std_msgs::Header;
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::Detection2DArray;
 use crate::sync::MaskPairing;
 
@@ -37,6 +38,8 @@ pub(super) enum Input {
     Info(Box<CameraInfo>),
     Detections(Box<Detection2DArray>),
     Masks(Box<Image>),
+    /// `/tf` (false) or `/tf_static` (true), for `target_frame`.
+    Tf(Box<TFMessage>, bool),
     Bad(&'static str, String),
 }
 
@@ -173,6 +176,8 @@ impl Intake {
                         .push_detections(stamp, (d.header.clone(), *d, None)),
                 }
             }
+            // TF feeds the output side's transform buffer; the node's loop routes it there.
+            Input::Tf(..) => return,
             Input::Masks(m) => {
                 self.stats.received("masks");
                 let stamp = m.header.stamp.to_nanos();

@@ -1,5 +1,7 @@
 //! The live ROS 2 node: image, camera_info and detections in; `~/pose_failures`,
-//! `~/detections_3d`, `~/accepted`, `~/reestimate`, `/diagnostics` and an optional overlay out.
+//! `~/detections_3d`, `~/accepted`, `~/reestimate`, `/diagnostics`, `/tf`, `~/markers`, and
+//! optionally `~/accepted_in_target` (with `target_frame`, fed by `/tf` and `/tf_static`) and
+//! an overlay out.
 //!
 //! Two threads, data flowing one way. The input side (`intake`, on a tokio task with
 //! ros2-client) receives and decodes messages, matches them by stamp ([`crate::sync`]) and hands
@@ -30,12 +32,14 @@ use crate::live::dds::{self, resolve_name, DdsError, DdsOptions};
 use crate::pipeline::Pipeline;
 use crate::ros::msgs::builtin_interfaces::Time;
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
+use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::Detection2DArray;
 use crate::sync::{FrameSync, MaskPairing};
+use crate::tf::TransformBuffer;
 use intake::{Input, InputStream, Intake};
 use mailbox::Mailbox;
 use params::{ImageTransport, NodeParams, RosArgs};
-use publish::{Outputs, Publishing};
+use publish::{Outputs, Publishing, TargetOutput};
 use stats::{percentiles, Stats};
 use worker::{spawn_worker, Done};
 
@@ -208,8 +212,21 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
             )?),
         ),
     };
+    let info_qos = if p.camera_info_transient_local {
+        dds::latched_qos(p.input_depth)
+    } else {
+        input_qos.clone()
+    };
     let info_sub =
-        dds::subscription::<CameraInfo>(&mut node, &setup.topic("camera_info"), input_qos.clone())?;
+        dds::subscription::<CameraInfo>(&mut node, &setup.topic("camera_info"), info_qos)?;
+    // TF's listener QoS: /tf reliable, volatile, keep last 100; /tf_static transient local.
+    let tf_subs = match p.frontend.target_frame() {
+        Some(_) => Some((
+            dds::subscription::<TFMessage>(&mut node, "/tf", dds::reliable_qos(100))?,
+            dds::subscription::<TFMessage>(&mut node, "/tf_static", dds::latched_qos(100))?,
+        )),
+        None => None,
+    };
     let det_sub = dds::subscription::<Detection2DArray>(
         &mut node,
         &setup.topic("detections"),
@@ -253,6 +270,27 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         } else {
             None
         },
+        markers: if p.frontend.publish_markers {
+            Some(dds::publisher(
+                &mut node,
+                &setup.topic("~/markers"),
+                output_qos.clone(),
+            )?)
+        } else {
+            None
+        },
+        target: match p.frontend.target_frame() {
+            Some(frame) => Some(TargetOutput {
+                frame: frame.to_string(),
+                tf: TransformBuffer::default(),
+                publisher: dds::publisher(
+                    &mut node,
+                    &setup.topic("~/accepted_in_target"),
+                    output_qos.clone(),
+                )?,
+            }),
+            None => None,
+        },
     };
     let spinner = node
         .spinner()
@@ -279,6 +317,16 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         streams.push(Box::pin(s.async_stream().map(|r| match r {
             Ok((m, _)) => Input::Compressed(Box::new(m)),
             Err(e) => Input::Bad("image", e.to_string()),
+        })));
+    }
+    if let Some((tf, tf_static)) = &tf_subs {
+        streams.push(Box::pin(tf.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Tf(Box::new(m), false),
+            Err(e) => Input::Bad("/tf", e.to_string()),
+        })));
+        streams.push(Box::pin(tf_static.async_stream().map(|r| match r {
+            Ok((m, _)) => Input::Tf(Box::new(m), true),
+            Err(e) => Input::Bad("/tf_static", e.to_string()),
         })));
     }
     if let Some(s) = &mask_sub {
@@ -334,7 +382,10 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     loop {
         tokio::select! {
             _ = &mut shutdown => break,
-            Some(input) = inputs.next() => intake.on_input(input),
+            Some(input) = inputs.next() => match input {
+                Input::Tf(m, is_static) => publishing.on_tf(&m, is_static, &mut intake.stats),
+                other => intake.on_input(other),
+            },
             Some(done) = done_rx.recv() => publishing.publish(done, &mut intake.stats),
             _ = tick.tick() => {
                 let d = intake.stats.report(&fqn, now_time());

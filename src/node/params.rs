@@ -127,6 +127,9 @@ pub struct NodeParams {
     pub diagnostics_period_s: f64,
     /// Talk on 127.0.0.1 only (`loopback_only`).
     pub loopback_only: bool,
+    /// Durability of the `camera_info` subscription (`camera_info_durability`): volatile, or
+    /// transient local for a driver that publishes its camera info once, latched.
+    pub camera_info_transient_local: bool,
 }
 
 /// How images arrive.
@@ -148,6 +151,7 @@ impl Default for NodeParams {
             overlay: false,
             diagnostics_period_s: 1.0,
             loopback_only: false,
+            camera_info_transient_local: false,
         }
     }
 }
@@ -178,6 +182,18 @@ impl NodeParams {
                 self.diagnostics_period_s = non_negative(name, v)?.max(0.05);
             }
             "loopback_only" => self.loopback_only = boolean(name, v)?,
+            "camera_info_durability" => {
+                self.camera_info_transient_local = match text(name, v)? {
+                    "volatile" => false,
+                    "transient_local" => true,
+                    other => {
+                        return Err(ConfigError::Value {
+                            name: name.into(),
+                            why: format!("expected volatile or transient_local, got {other:?}"),
+                        })
+                    }
+                }
+            }
             // ROS 2's standard parameters, so that a params file shared by a robot's nodes
             // loads. metapose stamps every output with its image's stamp and keeps no clock of
             // its own to follow.
@@ -293,11 +309,16 @@ mod tests {
             ("diagnostics_period_s", Value::from(2.0)),
             ("loopback_only", Value::from(true)),
             ("use_sim_time", Value::from(false)),
+            ("camera_info_durability", Value::from("transient_local")),
         ] {
             assert!(crate::frontend::config::LIVE_ONLY.contains(&name), "{name}");
             p.set(name, &v).unwrap();
         }
-        assert_eq!(crate::frontend::config::LIVE_ONLY.len(), 7);
+        assert_eq!(crate::frontend::config::LIVE_ONLY.len(), 8);
+        assert!(p.camera_info_transient_local);
+        assert!(p
+            .set("camera_info_durability", &Value::from("latched"))
+            .is_err());
         assert_eq!(p.frontend, FrontendConfig::default());
     }
 

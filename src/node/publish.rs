@@ -6,11 +6,14 @@ use ros2_client::Publisher;
 use super::stats::Stats;
 use super::worker::Done;
 use crate::frontend::cooldown::Cooldown;
+use crate::frontend::target::accepted_in_target;
 use crate::ros::msgs::diagnostic_msgs::DiagnosticArray;
 use crate::ros::msgs::metapose_msgs::{PoseFailureArray, ReestimationRequest};
 use crate::ros::msgs::sensor_msgs::CompressedImage;
 use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::Detection3DArray;
+use crate::ros::msgs::visualization_msgs::MarkerArray;
+use crate::tf::TransformBuffer;
 
 /// Per-detection statuses that mean bad input (counted as problems, not only as statuses).
 pub(super) const INPUT_STATUSES: [&str; 2] = ["unknown_object", "bad_box"];
@@ -24,6 +27,18 @@ pub(super) struct Outputs {
     pub(super) overlay: Option<Publisher<CompressedImage>>,
     /// `/tf`, when `publish_tf`.
     pub(super) tf: Option<Publisher<TFMessage>>,
+    /// `~/markers`, when `publish_markers`.
+    pub(super) markers: Option<Publisher<MarkerArray>>,
+    /// `~/accepted_in_target` and what it needs, when `target_frame` is set.
+    pub(super) target: Option<TargetOutput>,
+}
+
+/// The accepted objects in `target_frame`: the transforms heard on `/tf` and `/tf_static`, and
+/// the publisher of `~/accepted_in_target`.
+pub(super) struct TargetOutput {
+    pub(super) frame: String,
+    pub(super) tf: TransformBuffer,
+    pub(super) publisher: Publisher<Detection3DArray>,
 }
 
 /// The output side: publishers, the re-estimation cooldown and the run's latency samples.
@@ -35,6 +50,18 @@ pub(super) struct Publishing {
 }
 
 impl Publishing {
+    /// Stores the transforms of a `/tf` or `/tf_static` message (with `target_frame`); a
+    /// transform that is not rigid or names bad frames is counted as `bad_transform`.
+    pub(super) fn on_tf(&mut self, msg: &TFMessage, is_static: bool, stats: &mut Stats) {
+        let Some(target) = self.out.target.as_mut() else {
+            return;
+        };
+        stats.received(if is_static { "tf_static" } else { "tf" });
+        for e in target.tf.insert_message(msg, is_static) {
+            stats.problem("bad_transform", &e.to_string());
+        }
+    }
+
     /// Publishes what the worker returned and counts it.
     pub(super) fn publish(&mut self, done: Done, stats: &mut Stats) {
         match done {
@@ -59,6 +86,24 @@ impl Publishing {
                 {
                     if let Err(e) = tf.publish(outputs.tf) {
                         stats.problem("publish_failed", &format!("tf: {e:?}"));
+                    }
+                }
+                if let Some(m) = self.out.markers.as_ref() {
+                    if let Err(e) = m.publish(outputs.markers) {
+                        stats.problem("publish_failed", &format!("markers: {e:?}"));
+                    }
+                }
+                if let Some(t) = self.out.target.as_ref() {
+                    match accepted_in_target(&outputs.accepted, &t.frame, &t.tf) {
+                        Ok(msg) => {
+                            if let Err(e) = t.publisher.publish(msg) {
+                                stats.problem(
+                                    "publish_failed",
+                                    &format!("accepted_in_target: {e:?}"),
+                                );
+                            }
+                        }
+                        Err(e) => stats.problem(e.reason(), &format!("accepted_in_target: {e}")),
                     }
                 }
                 let results = [

@@ -40,6 +40,7 @@ ros_messages! {
     msgs::vision_msgs::Detection3DArray => "vision_msgs/msg/Detection3DArray",
     msgs::diagnostic_msgs::DiagnosticArray => "diagnostic_msgs/msg/DiagnosticArray",
     msgs::tf2_msgs::TFMessage => "tf2_msgs/msg/TFMessage",
+    msgs::visualization_msgs::MarkerArray => "visualization_msgs/msg/MarkerArray",
     msgs::metapose_msgs::PoseFailureArray => "metapose_msgs/msg/PoseFailureArray",
     msgs::metapose_msgs::ReestimationRequest => "metapose_msgs/msg/ReestimationRequest",
     msgs::metapose_msgs::GroundTruthArray => "metapose_msgs/msg/GroundTruthArray",

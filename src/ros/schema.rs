@@ -19,6 +19,14 @@ const DEFINITIONS: &[(&str, &str)] = &[
         include_str!("interfaces/std_msgs/Header.msg"),
     ),
     (
+        "builtin_interfaces/Duration",
+        include_str!("interfaces/builtin_interfaces/Duration.msg"),
+    ),
+    (
+        "std_msgs/ColorRGBA",
+        include_str!("interfaces/std_msgs/ColorRGBA.msg"),
+    ),
+    (
         "sensor_msgs/Image",
         include_str!("interfaces/sensor_msgs/Image.msg"),
     ),
@@ -105,6 +113,22 @@ const DEFINITIONS: &[(&str, &str)] = &[
     (
         "vision_msgs/Detection3DArray",
         include_str!("interfaces/vision_msgs/Detection3DArray.msg"),
+    ),
+    (
+        "visualization_msgs/UVCoordinate",
+        include_str!("interfaces/visualization_msgs/UVCoordinate.msg"),
+    ),
+    (
+        "visualization_msgs/MeshFile",
+        include_str!("interfaces/visualization_msgs/MeshFile.msg"),
+    ),
+    (
+        "visualization_msgs/Marker",
+        include_str!("interfaces/visualization_msgs/Marker.msg"),
+    ),
+    (
+        "visualization_msgs/MarkerArray",
+        include_str!("interfaces/visualization_msgs/MarkerArray.msg"),
     ),
     (
         "diagnostic_msgs/KeyValue",

@@ -46,3 +46,22 @@ mod tests {
         );
     }
 }
+
+/// `builtin_interfaces/Duration`: a span of time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Duration {
+    /// Whole seconds.
+    pub sec: i32,
+    /// Nanoseconds within the second, `< 1e9`.
+    pub nanosec: u32,
+}
+
+impl Duration {
+    /// From nanoseconds (saturating at `i32::MAX` seconds).
+    pub fn from_nanos(ns: u64) -> Self {
+        Self {
+            sec: (ns / 1_000_000_000).min(i32::MAX as u64) as i32,
+            nanosec: (ns % 1_000_000_000) as u32,
+        }
+    }
+}

@@ -73,6 +73,28 @@ impl From<&Pose> for Transform {
     }
 }
 
+impl Transform {
+    /// The same transform as a metapose pose (child → parent, mm); `None` for a zero or
+    /// non-finite quaternion or translation.
+    pub fn to_pose_mm(&self) -> Option<PoseMm> {
+        let t = self.translation;
+        Pose {
+            position: Point {
+                x: t.x,
+                y: t.y,
+                z: t.z,
+            },
+            orientation: self.rotation,
+        }
+        .to_pose_mm()
+    }
+
+    /// From a metapose pose (child → parent, mm).
+    pub fn from_pose_mm(p: &PoseMm) -> Self {
+        Self::from(&Pose::from_pose_mm(p))
+    }
+}
+
 /// `geometry_msgs/TransformStamped`: `child_frame_id` in `header.frame_id` at `header.stamp`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct TransformStamped {

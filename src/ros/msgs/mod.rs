@@ -10,3 +10,4 @@ pub mod sensor_msgs;
 pub mod std_msgs;
 pub mod tf2_msgs;
 pub mod vision_msgs;
+pub mod visualization_msgs;

@@ -12,3 +12,16 @@ pub struct Header {
     /// Coordinate frame (for images: the camera's optical frame).
     pub frame_id: String,
 }
+
+/// `std_msgs/ColorRGBA`: a colour, each channel in [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ColorRGBA {
+    /// Red.
+    pub r: f32,
+    /// Green.
+    pub g: f32,
+    /// Blue.
+    pub b: f32,
+    /// Opacity (1 = opaque).
+    pub a: f32,
+}

@@ -1,0 +1,3 @@
+# A mesh file sent within a message.
+string filename
+uint8[] data
