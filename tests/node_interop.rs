@@ -1,8 +1,10 @@
 //! The node against real ROS 2 peers from PyPI (tests/interop/ros_peer.py, in `.venv-ros`):
 //! a ROS 2 Jazzy rclpy node (Fast DDS) publishes Image and CameraInfo and subscribes to the
 //! overlay (sensor_msgs/CompressedImage); a Cyclone DDS participant publishes
-//! Detection2DArray and subscribes to PoseFailureArray and Detection3DArray. What the peers
-//! receive must equal `metapose replay` of the same frames, field by field.
+//! Detection2DArray and subscribes to PoseFailureArray, Detection3DArray, /tf and the markers.
+//! What the peers receive must equal `metapose replay` of the same frames, field by field,
+//! except that after a few frames rclpy's parameter client changes one object's threshold
+//! through the node's parameter services: from the next frame its verdicts follow it.
 
 mod common;
 
@@ -14,7 +16,7 @@ use std::time::Duration;
 use common::live::{domain, messages, replay_demo, Proc};
 use metapose::bag::BagReader;
 use metapose::ros::msgs::geometry_msgs::Pose;
-use metapose::ros::msgs::metapose_msgs::PoseFailureArray;
+use metapose::ros::msgs::metapose_msgs::{PoseFailure, PoseFailureArray};
 use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage};
 use metapose::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 use serde_json::{json, Value};
@@ -122,6 +124,58 @@ fn stamp_of(v: &Value) -> u64 {
     v["stamp"][0].as_u64().unwrap() * 1_000_000_000 + v["stamp"][1].as_u64().unwrap()
 }
 
+/// Frames after which the peer changes a threshold through the parameter service.
+const AFTER: usize = 3;
+
+/// A threshold change that flips verdicts: an object accepted in a later frame gets threshold 0
+/// (every pose rejected), else a rejected one gets 1 (accepted). The rotation verdict alone
+/// decides (the node and the replay run with `gate_translation: false`).
+struct LiveChange {
+    object: String,
+    value: f64,
+    before: f64,
+}
+
+impl LiveChange {
+    /// `frame` as the node answers it once the change is in force; returns the verdicts flipped.
+    fn apply(&self, frame: &mut PoseFailureArray) -> usize {
+        let mut flipped = 0;
+        for o in frame.objects.iter_mut() {
+            if o.class_id != self.object || o.status != "ok" {
+                continue;
+            }
+            o.threshold = self.value;
+            let verdict = if o.failure_probability >= self.value {
+                PoseFailure::REJECTED
+            } else {
+                PoseFailure::ACCEPTED
+            };
+            flipped += usize::from(verdict != o.verdict);
+            o.verdict = verdict;
+        }
+        flipped
+    }
+}
+
+fn live_change(later: &[u64], expected: &BTreeMap<u64, PoseFailureArray>) -> LiveChange {
+    let objects: Vec<&PoseFailure> = later
+        .iter()
+        .flat_map(|s| &expected[s].objects)
+        .filter(|o| o.status == "ok")
+        .collect();
+    let pick = objects
+        .iter()
+        .find(|o| o.verdict == PoseFailure::ACCEPTED)
+        .map(|o| (o, 0.0))
+        .or_else(|| objects.first().map(|o| (o, 1.0)))
+        .expect("a scored object in the later frames");
+    LiveChange {
+        object: pick.0.class_id.clone(),
+        value: pick.1,
+        before: pick.0.threshold,
+    }
+}
+
 #[test]
 fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
     let python = ros_python();
@@ -141,6 +195,8 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
             "loopback_only:=true",
             "-p",
             "overlay:=true",
+            "-p",
+            "gate_translation:=false",
             "-r",
             "image:=/camera/image_raw",
             "-r",
@@ -148,6 +204,14 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
         ],
     );
     node.wait_for_log("metapose node running", Duration::from_secs(60));
+    // What the node should answer, and the live change the peer makes at frame AFTER.
+    let replayed = replay_demo(&dir, &["--no-gate-translation"]);
+    let expected: BTreeMap<u64, PoseFailureArray> =
+        messages::<PoseFailureArray>(&replayed, "/metapose/pose_failures")
+            .into_iter()
+            .map(|m| (m.header.stamp.to_nanos(), m))
+            .collect();
+    let change = live_change(&stamps[AFTER..], &expected);
     let interop = common::repo().join("tests/interop");
     let out_json = dir.join("received.json");
     let peer = Command::new(&python)
@@ -155,6 +219,12 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
         .args(["--frames", dir.to_str().unwrap()])
         .args(["--out", out_json.to_str().unwrap()])
         .args(["--domain", &d.to_string(), "--timeout", "90"])
+        .args([
+            "--set-threshold",
+            &format!("{}={}", change.object, change.value),
+            "--after",
+            &AFTER.to_string(),
+        ])
         .env("ROS_DOMAIN_ID", d.to_string())
         .env("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "SYSTEM_DEFAULT")
@@ -184,12 +254,6 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
     assert_eq!(summary["problems"], json!({}), "{summary}");
     let got: Value = serde_json::from_str(&std::fs::read_to_string(&out_json).unwrap()).unwrap();
 
-    let replayed = replay_demo(&dir, &[]);
-    let expected: BTreeMap<u64, PoseFailureArray> =
-        messages::<PoseFailureArray>(&replayed, "/metapose/pose_failures")
-            .into_iter()
-            .map(|m| (m.header.stamp.to_nanos(), m))
-            .collect();
     let expected_3d: BTreeMap<u64, Detection3DArray> =
         messages::<Detection3DArray>(&replayed, "/metapose/detections_3d")
             .into_iter()
@@ -201,8 +265,13 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
     let received: Vec<u64> = failures.iter().map(stamp_of).collect();
     assert_eq!(received, stamps, "one PoseFailureArray per frame, in order");
     let mut objects = 0;
-    for m in failures {
-        let e = &expected[&stamp_of(m)];
+    let mut changed = 0;
+    for (k, m) in failures.iter().enumerate() {
+        let mut e = expected[&stamp_of(m)].clone();
+        if k >= AFTER {
+            changed += change.apply(&mut e);
+        }
+        let e = &e;
         assert_eq!(m["frame_id"], e.header.frame_id.as_str());
         assert!(f(&m["latency_ms"]) > 0.0);
         let objs = m["objects"].as_array().unwrap();
@@ -264,6 +333,82 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
         }
     }
     assert!(objects >= FRAMES, "{objects} objects");
+    assert!(changed > 0, "the threshold change flipped a verdict");
+
+    // rclpy's parameter client: the declared value is the trained t*, an out-of-range value is
+    // refused with a reason, the new one is in force (the verdicts above) and reads back.
+    let params = &got["parameters"];
+    assert!(same(f(&params["before"]), change.before), "{params}");
+    assert_eq!(params["refused"]["successful"], false, "{params}");
+    assert!(params["refused"]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("thresholds."));
+    assert_eq!(params["set"]["successful"], true, "{params}");
+    assert!(same(f(&params["after"]), change.value), "{params}");
+
+    // Cyclone: /tf, one frame per accepted object, at the image's stamp under its frame, the
+    // transform = the accepted pose (m, quaternion).
+    let mut accepted_frames = 0;
+    let tf_by_stamp: BTreeMap<u64, &Value> = got["tf"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| (stamp_of(&m[0]), m))
+        .collect();
+    for m in failures {
+        let accepted: Vec<(usize, &Value)> = m["objects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .enumerate()
+            .filter(|(_, o)| o["verdict"] == PoseFailure::ACCEPTED)
+            .collect();
+        let Some(tf) = tf_by_stamp.get(&stamp_of(m)) else {
+            assert!(
+                accepted.is_empty(),
+                "no /tf for a frame with accepted objects: {m}"
+            );
+            continue;
+        };
+        accepted_frames += 1;
+        let tf = tf.as_array().unwrap();
+        assert_eq!(tf.len(), accepted.len());
+        for (t, (i, o)) in tf.iter().zip(&accepted) {
+            assert_eq!(t["parent"], m["frame_id"]);
+            assert_eq!(
+                t["child"].as_str().unwrap(),
+                format!("metapose_{}_{i}", o["class_id"].as_str().unwrap())
+            );
+            let pose: Vec<f64> = o["pose"].as_array().unwrap().iter().map(f).collect();
+            let tr: Vec<f64> = t["transform"].as_array().unwrap().iter().map(f).collect();
+            assert!(
+                tr.iter().zip(&pose).all(|(a, b)| same(*a, *b)),
+                "{t} vs {o}"
+            );
+        }
+    }
+    assert!(
+        accepted_frames > 0,
+        "some frame had accepted objects on /tf"
+    );
+
+    // Cyclone: ~/markers, per frame DELETEALL then a label per posed object.
+    let markers = got["markers"].as_array().unwrap();
+    assert_eq!(markers.len(), FRAMES);
+    for (mk, m) in markers.iter().zip(failures) {
+        let mk = mk.as_array().unwrap();
+        assert_eq!(mk[0]["action"], 3, "DELETEALL first");
+        let posed = m["objects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|o| o["pose_valid"] == true)
+            .count();
+        let labels = mk.iter().filter(|x| x["type"] == 9).count();
+        assert_eq!(labels, posed);
+        assert!(mk.iter().all(|x| x["frame_id"] == m["frame_id"]));
+    }
 
     // Cyclone: Detection3DArray.
     let dets3 = got["detections_3d"].as_array().unwrap();

@@ -22,6 +22,11 @@ impl Cooldown {
         }
     }
 
+    /// Changes the period (from the next request on), s.
+    pub fn set_period_s(&mut self, period_s: f64) {
+        self.period_ns = (period_s.max(0.0) * 1e9) as u64;
+    }
+
     /// Whether a request for `object` at `stamp_ns` may go out (and if so, records it). A stamp
     /// earlier than the last one (a bag restarted, a clock reset) starts the object afresh.
     pub fn allow(&mut self, object: &str, stamp_ns: u64) -> bool {

@@ -85,12 +85,30 @@ impl DdsOptions {
 /// # Errors
 /// [`DdsError`] for an invalid name or when the node cannot be created.
 pub fn new_node(context: &Context, namespace: &str, name: &str) -> Result<Node, DdsError> {
+    new_node_with(
+        context,
+        namespace,
+        name,
+        NodeOptions::new().enable_rosout(false),
+    )
+}
+
+/// A ROS 2 node `namespace/name` with `options` (declared parameters, validators).
+///
+/// # Errors
+/// [`DdsError`] for an invalid name or when DDS refuses.
+pub fn new_node_with(
+    context: &Context,
+    namespace: &str,
+    name: &str,
+    options: NodeOptions,
+) -> Result<Node, DdsError> {
     let node_name = NodeName::new(namespace, name).map_err(|e| DdsError::Name {
         name: format!("{namespace}/{name}"),
         why: format!("{e:?}"),
     })?;
     context
-        .new_node(node_name, NodeOptions::new().enable_rosout(false))
+        .new_node(node_name, options)
         .map_err(|e| DdsError::Create(format!("node: {e}")))
 }
 

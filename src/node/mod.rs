@@ -14,6 +14,7 @@
 //! flight, publish it, and exit.
 
 mod intake;
+pub mod live_params;
 pub mod mailbox;
 pub mod params;
 mod publish;
@@ -37,6 +38,7 @@ use crate::ros::msgs::vision_msgs::Detection2DArray;
 use crate::sync::{FrameSync, MaskPairing};
 use crate::tf::TransformBuffer;
 use intake::{Input, InputStream, Intake};
+use live_params::{Change, LiveRules};
 use mailbox::Mailbox;
 use params::{ImageTransport, NodeParams, RosArgs};
 use publish::{Outputs, Publishing, TargetOutput};
@@ -191,7 +193,13 @@ async fn shutdown_signal() {
 async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, NodeError> {
     let p = &setup.params;
     let context = DdsOptions::from_env(p.loopback_only)?.context()?;
-    let mut node = dds::new_node(&context, &setup.namespace, &setup.name)?;
+    let rules = LiveRules::new(&p.frontend, &pipeline);
+    let declared = rules.declared(&pipeline);
+    let (param_tx, mut param_rx) = tokio::sync::mpsc::unbounded_channel::<Change>();
+    let live_changes: Arc<std::sync::Mutex<Vec<Change>>> = Arc::default();
+    let (options, armed) = rules.node_options(declared, live_changes.clone(), param_tx);
+    let mut node = dds::new_node_with(&context, &setup.namespace, &setup.name, options)?;
+    armed.store(true, std::sync::atomic::Ordering::SeqCst);
     let input_qos = dds::sensor_qos(p.input_depth);
     let output_qos = dds::reliable_qos(p.output_depth);
     let (image_sub, compressed_sub) = match p.image_transport {
@@ -344,7 +352,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         pipeline,
         mailbox.clone(),
         done_tx,
-        f.output_settings(),
+        (f.output_settings(), live_changes.clone()),
         p.overlay,
     );
     let sync = f.sync_config();
@@ -387,6 +395,11 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
                 other => intake.on_input(other),
             },
             Some(done) = done_rx.recv() => publishing.publish(done, &mut intake.stats),
+            Some(change) = param_rx.recv() => {
+                if let Change::Cooldown(s) = change {
+                    publishing.cooldown.set_period_s(s);
+                }
+            }
             _ = tick.tick() => {
                 let d = intake.stats.report(&fqn, now_time());
                 if let Err(e) = publishing.out.diagnostics.publish(d) {

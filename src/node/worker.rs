@@ -1,10 +1,11 @@
 //! The node's worker thread: owns the pipeline, takes work from the mailbox, runs it exactly as
 //! `metapose replay` does and hands the output messages (then the overlay) to the output side.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use super::intake::Job;
+use super::live_params::Change;
 use super::mailbox::{Mailbox, Next};
 use crate::frontend::convert::{frame_outputs, FrameOutputs, OutputSettings};
 use crate::frontend::frame::{axis_lengths_mm, OverlayJob};
@@ -27,7 +28,7 @@ pub(super) fn spawn_worker(
     mut pipeline: Pipeline,
     mailbox: Arc<Mailbox<Job, Job>>,
     done: tokio::sync::mpsc::Sender<Done>,
-    settings: OutputSettings,
+    (mut settings, changes): (OutputSettings, Arc<Mutex<Vec<Change>>>),
     overlay: bool,
 ) -> std::thread::JoinHandle<()> {
     std::thread::Builder::new()
@@ -39,6 +40,18 @@ pub(super) fn spawn_worker(
                 let job = match next {
                     Next::Frame(j) | Next::Unscorable(j) => j,
                 };
+                // Live parameter changes take effect from this frame.
+                for change in std::mem::take(&mut *changes.lock().expect("live changes lock")) {
+                    match change {
+                        Change::Tau(t) => {
+                            pipeline.set_tau(t);
+                            settings.tau_deg = t;
+                        }
+                        Change::Threshold(object, t) => pipeline.set_threshold(&object, t),
+                        Change::Gate(g) => settings.gate = g,
+                        Change::Cooldown(_) => {}
+                    }
+                }
                 let ran = job.work.run(&mut pipeline).or_else(|failure| {
                     // The network failed on the whole frame: its detections leave unscored.
                     tracing::error!(error = %failure, "keypoint network failed on a frame");

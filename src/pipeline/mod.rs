@@ -296,6 +296,50 @@ impl Pipeline {
         &self.config
     }
 
+    /// Changes τ, degrees: from the next frame each object is scored by its detector for this
+    /// τ (an object without one is `no_detector`).
+    pub fn set_tau(&mut self, tau_deg: f64) {
+        self.config.tau_deg = tau_deg;
+    }
+
+    /// Replaces `object`'s decision threshold (a `thresholds.<object>` entry) from the next
+    /// frame on.
+    pub fn set_threshold(&mut self, object: &str, threshold: f64) {
+        self.config.thresholds.insert(object.to_string(), threshold);
+    }
+
+    /// The threshold in force for `object` at the pipeline's τ: its `thresholds` entry, else its
+    /// detector's t*; `None` without a detector for τ.
+    pub fn threshold_in_force(&self, object: &str) -> Option<f64> {
+        let det = self.detectors.get(object)?.rotation(self.config.tau_deg)?;
+        Some(
+            self.config
+                .thresholds
+                .get(object)
+                .copied()
+                .unwrap_or(det.threshold),
+        )
+    }
+
+    /// Every τ some loaded detector is trained for, degrees, ascending.
+    pub fn detector_taus(&self) -> Vec<f64> {
+        let mut taus: Vec<f64> = self
+            .detectors
+            .values()
+            .flat_map(|f| f.detectors.iter().map(|d| d.tau_deg))
+            .collect();
+        taus.sort_by(f64::total_cmp);
+        taus.dedup();
+        taus
+    }
+
+    /// The objects with loaded detectors, by model-card name.
+    pub fn detector_objects(&self) -> Vec<String> {
+        let mut names: Vec<String> = self.detectors.keys().cloned().collect();
+        names.sort();
+        names
+    }
+
     /// Runs the pipeline on one frame.
     ///
     /// # Errors

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Real ROS 2 peers driving `metapose node`, for tests/node_interop.rs.
 
-  ros_peer.py --frames DIR --out FILE.json [--timeout S]
+  ros_peer.py --frames DIR --out FILE.json --domain D [--timeout S] [--set-threshold OBJ=V --after K]
 
 DIR holds manifest.json (per frame: stamp, image size, file of raw rgb8 bytes, camera info,
 detections) as the Rust test wrote it from the demo bag. Two independent DDS stacks talk to the
@@ -11,7 +11,11 @@ node:
     (sensor_msgs/CompressedImage, a package rclpy has).
   - Cyclone DDS (Python IdlStruct types written here from the upstream .msg files, XCDR1 as
     ROS 2 uses): publishes vision_msgs/Detection2DArray on /detections; subscribes to
-    /metapose/pose_failures (metapose_msgs/PoseFailureArray) and /metapose/detections_3d.
+    /metapose/pose_failures (metapose_msgs/PoseFailureArray), /metapose/detections_3d, /tf
+    (tf2_msgs/TFMessage) and /metapose/markers (visualization_msgs/MarkerArray).
+  - With --set-threshold, rclpy's parameter client sets thresholds.OBJ through the node's
+    parameter services once K frames have their results (a refused value first), and reads it
+    back.
 Everything received is written to FILE.json for the Rust side to compare with `metapose replay`.
 """
 import argparse
@@ -178,6 +182,85 @@ class PoseFailureArray(IdlStruct, typename=ros_type("metapose_msgs", "PoseFailur
     latency_ms: t.float64 = 0.0
 
 
+@dataclass
+class Transform(IdlStruct, typename=ros_type("geometry_msgs", "Transform")):
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename=ros_type("geometry_msgs", "TransformStamped")):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
+
+
+@dataclass
+class TFMessage(IdlStruct, typename=ros_type("tf2_msgs", "TFMessage")):
+    transforms: t.sequence[TransformStamped] = field(default_factory=list)
+
+
+@dataclass
+class ColorRGBA(IdlStruct, typename=ros_type("std_msgs", "ColorRGBA")):
+    r: t.float32 = 0.0
+    g: t.float32 = 0.0
+    b: t.float32 = 0.0
+    a: t.float32 = 0.0
+
+
+@dataclass
+class Duration(IdlStruct, typename=ros_type("builtin_interfaces", "Duration")):
+    sec: t.int32 = 0
+    nanosec: t.uint32 = 0
+
+
+@dataclass
+class CompressedImageIdl(IdlStruct, typename=ros_type("sensor_msgs", "CompressedImage")):
+    header: Header = field(default_factory=Header)
+    format: str = ""
+    data: t.sequence[t.uint8] = field(default_factory=list)
+
+
+@dataclass
+class UVCoordinate(IdlStruct, typename=ros_type("visualization_msgs", "UVCoordinate")):
+    u: t.float32 = 0.0
+    v: t.float32 = 0.0
+
+
+@dataclass
+class MeshFile(IdlStruct, typename=ros_type("visualization_msgs", "MeshFile")):
+    filename: str = ""
+    data: t.sequence[t.uint8] = field(default_factory=list)
+
+
+@dataclass
+class Marker(IdlStruct, typename=ros_type("visualization_msgs", "Marker")):
+    header: Header = field(default_factory=Header)
+    ns: str = ""
+    id: t.int32 = 0
+    type: t.int32 = 0
+    action: t.int32 = 0
+    pose: Pose = field(default_factory=Pose)
+    scale: Vector3 = field(default_factory=Vector3)
+    color: ColorRGBA = field(default_factory=ColorRGBA)
+    lifetime: Duration = field(default_factory=Duration)
+    frame_locked: bool = False
+    points: t.sequence[Point] = field(default_factory=list)
+    colors: t.sequence[ColorRGBA] = field(default_factory=list)
+    texture_resource: str = ""
+    texture: CompressedImageIdl = field(default_factory=CompressedImageIdl)
+    uv_coordinates: t.sequence[UVCoordinate] = field(default_factory=list)
+    text: str = ""
+    mesh_resource: str = ""
+    mesh_file: MeshFile = field(default_factory=MeshFile)
+    mesh_use_embedded_materials: bool = False
+
+
+@dataclass
+class MarkerArray(IdlStruct, typename=ros_type("visualization_msgs", "MarkerArray")):
+    markers: t.sequence[Marker] = field(default_factory=list)
+
+
 def num(x):
     """JSON has no NaN: send it as a string the Rust side parses back."""
     return "NaN" if isinstance(x, float) and math.isnan(x) else x
@@ -194,6 +277,8 @@ def main():
     ap.add_argument("--out", required=True)
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--domain", type=int, required=True)
+    ap.add_argument("--set-threshold", help="OBJECT=VALUE: set thresholds.OBJECT through the node's parameter service")
+    ap.add_argument("--after", type=int, default=0, help="... once this many frames have their results")
     a = ap.parse_args()
     frames_dir = pathlib.Path(a.frames)
     manifest = json.loads((frames_dir / "manifest.json").read_text())
@@ -235,6 +320,8 @@ def main():
     det_writer = DataWriter(dp, Topic(dp, "rt/detections", Detection2DArray), qos=reliable)
     fail_reader = DataReader(dp, Topic(dp, "rt/metapose/pose_failures", PoseFailureArray), qos=reliable)
     d3_reader = DataReader(dp, Topic(dp, "rt/metapose/detections_3d", Detection3DArray), qos=reliable)
+    tf_reader = DataReader(dp, Topic(dp, "rt/tf", TFMessage), qos=Qos(Policy.Reliability.Reliable(max_blocking_time=duration(seconds=1)), Policy.History.KeepLast(100), xcdr1))
+    marker_reader = DataReader(dp, Topic(dp, "rt/metapose/markers", MarkerArray), qos=reliable)
 
     deadline = time.monotonic() + a.timeout
 
@@ -249,12 +336,14 @@ def main():
     spin_until(lambda: det_writer.get_publication_matched_status().current_count > 0, "detections match")
     spin_until(lambda: fail_reader.get_subscription_matched_status().current_count > 0, "pose_failures match")
     spin_until(lambda: d3_reader.get_subscription_matched_status().current_count > 0, "detections_3d match")
+    spin_until(lambda: tf_reader.get_subscription_matched_status().current_count > 0, "tf match")
+    spin_until(lambda: marker_reader.get_subscription_matched_status().current_count > 0, "markers match")
     # Matching is seen from this side first; give the far side a moment (Cyclone loses the first
     # sample to a reader it is still matching).
     t_end = time.monotonic() + 1.5
     spin_until(lambda: time.monotonic() > t_end, "settling")
 
-    failures, dets3 = [], []
+    failures, dets3, tfs, markers, params = [], [], [], [], {}
 
     def drain():
         for m in fail_reader.take(N=100):
@@ -289,6 +378,37 @@ def main():
                     ],
                 }
             )
+        for m in tf_reader.take(N=100):
+            tfs.append(
+                [
+                    {
+                        "stamp": [x.header.stamp.sec, x.header.stamp.nanosec],
+                        "parent": x.header.frame_id,
+                        "child": x.child_frame_id,
+                        "transform": [
+                            x.transform.translation.x, x.transform.translation.y, x.transform.translation.z,
+                            x.transform.rotation.x, x.transform.rotation.y, x.transform.rotation.z, x.transform.rotation.w,
+                        ],
+                    }
+                    for x in m.transforms
+                ]
+            )
+        for m in marker_reader.take(N=100):
+            markers.append(
+                [
+                    {
+                        "stamp": [x.header.stamp.sec, x.header.stamp.nanosec],
+                        "frame_id": x.header.frame_id,
+                        "ns": x.ns,
+                        "id": x.id,
+                        "type": x.type,
+                        "action": x.action,
+                        "text": x.text,
+                        "color": [x.color.r, x.color.g, x.color.b, x.color.a],
+                    }
+                    for x in m.markers
+                ]
+            )
         for m in d3_reader.take(N=100):
             dets3.append(
                 {
@@ -305,7 +425,44 @@ def main():
                 }
             )
 
-    for f in manifest["frames"]:
+    def set_threshold():
+        # rclpy's parameter client against the node's rcl_interfaces services.
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import GetParameters, SetParameters
+
+        obj, value = a.set_threshold.split("=")
+        name = f"thresholds.{obj}"
+        setter = node.create_client(SetParameters, "/metapose/set_parameters")
+        getter = node.create_client(GetParameters, "/metapose/get_parameters")
+        spin_until(lambda: setter.service_is_ready() and getter.service_is_ready(), "parameter services")
+
+        def call(client, req):
+            fut = client.call_async(req)
+            spin_until(fut.done, f"{client.srv_name} answer")
+            return fut.result()
+
+        def get():
+            v = call(getter, GetParameters.Request(names=[name])).values[0]
+            return v.double_value if v.type == ParameterType.PARAMETER_DOUBLE else None
+
+        def put(v):
+            req = SetParameters.Request(
+                parameters=[Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=v))]
+            )
+            r = call(setter, req).results[0]
+            return {"successful": r.successful, "reason": r.reason}
+
+        params["before"] = get()
+        params["refused"] = put(2.0)
+        params["set"] = put(float(value))
+        params["after"] = get()
+
+    for k, f in enumerate(manifest["frames"]):
+        if a.set_threshold and k == a.after:
+            while len(failures) < k and time.monotonic() < deadline:
+                rclpy.spin_once(node, timeout_sec=0.05)
+                drain()
+            set_threshold()
         sec, nsec = f["stamp"]
         ci = f["camera_info"]
         info = CameraInfo()
@@ -346,10 +503,16 @@ def main():
             drain()
 
     n = len(manifest["frames"])
-    while (len(failures) < n or len(dets3) < n or len(overlays) < n) and time.monotonic() < deadline:
+    while (len(failures) < n or len(dets3) < n or len(overlays) < n or len(markers) < n) and time.monotonic() < deadline:
         rclpy.spin_once(node, timeout_sec=0.05)
         drain()
-    pathlib.Path(a.out).write_text(json.dumps({"pose_failures": failures, "detections_3d": dets3, "overlays": overlays}))
+    # /tf carries only frames with accepted objects: give the last ones a moment.
+    t_end = time.monotonic() + 1.0
+    while time.monotonic() < t_end:
+        rclpy.spin_once(node, timeout_sec=0.05)
+        drain()
+    out = {"pose_failures": failures, "detections_3d": dets3, "overlays": overlays, "tf": tfs, "markers": markers, "parameters": params}
+    pathlib.Path(a.out).write_text(json.dumps(out))
     node.destroy_node()
     rclpy.shutdown()
 
