@@ -231,8 +231,10 @@ mod tests {
 
     #[test]
     fn tau_is_fixed_under_the_risk_gate() {
-        let mut c = FrontendConfig::default();
-        c.gate_risk = 0.1;
+        let c = FrontendConfig {
+            gate_risk: 0.1,
+            ..Default::default()
+        };
         let r = LiveRules::with(&c, vec![5.0, 10.0], vec![]);
         assert!(r
             .check("tau_deg", &ParameterValue::Double(10.0))

@@ -78,6 +78,7 @@ impl Publishing {
                 received,
                 network_ms,
             } => {
+                let outputs = *outputs;
                 if let Some(tf) = self
                     .out
                     .tf

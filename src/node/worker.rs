@@ -15,7 +15,7 @@ use crate::ros::msgs::sensor_msgs::CompressedImage;
 /// What the worker hands back.
 pub(super) enum Done {
     Outputs {
-        outputs: FrameOutputs,
+        outputs: Box<FrameOutputs>,
         statuses: Vec<&'static str>,
         received: Option<Instant>,
         /// Time in the keypoint network (crop + inference + decode), ms; `None` when unscored.
@@ -78,7 +78,7 @@ pub(super) fn spawn_worker(
                 };
                 let statuses = ran.results.iter().map(|r| r.status.name()).collect();
                 let sent = done.blocking_send(Done::Outputs {
-                    outputs,
+                    outputs: Box::new(outputs),
                     statuses,
                     received: job.received,
                     network_ms,
