@@ -36,6 +36,8 @@ enum Command {
     Replay(Box<cmd::replay::Args>),
     /// The live ROS 2 node (`--ros-args --params-file config/node.yaml …`).
     Node(cmd::node::Args),
+    /// Your own keypoint network: write its model card from the ONNX graph, or check a card.
+    Card(cmd::card::Args),
 }
 
 /// Log filter unless `RUST_LOG` says otherwise: ours at info; the DDS stack's own chatter
@@ -60,6 +62,7 @@ fn main() -> ExitCode {
         Command::Bag(args) => cmd::bag::run(args),
         Command::Replay(args) => cmd::replay::run(*args),
         Command::Node(args) => cmd::node::run(args),
+        Command::Card(args) => cmd::card::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

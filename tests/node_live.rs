@@ -12,9 +12,8 @@ mod common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
-use common::live::{domain, last_json, messages, replay_demo, Proc};
+use common::live::{drive, drive_topics, messages, replay_demo, PLAYED};
 use metapose::bag::{BagOptions, BagReader, BagWriter};
 use metapose::detector::risk::RiskTarget;
 use metapose::detector::DetectorFile;
@@ -25,98 +24,13 @@ use metapose::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use metapose::ros::msgs::std_msgs::Header;
 use metapose::ros::msgs::tf2_msgs::TFMessage;
 use metapose::ros::msgs::vision_msgs::{BoundingBox2D, Detection2DArray, Detection3DArray};
+use metapose::ros::msgs::visualization_msgs::MarkerArray;
 
 fn tmp(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("metapose-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
-}
-
-const NODE_INPUTS: [&str; 4] = [
-    "-r",
-    "image:=/camera/image_raw",
-    "-r",
-    "camera_info:=/camera/camera_info",
-];
-
-/// Records the node's outputs while `bag` is played into it; returns (node summary, results).
-fn drive(dir: &Path, bag: &Path, node_params: &[&str], rate: &str) -> (serde_json::Value, PathBuf) {
-    drive_topics(dir, bag, node_params, rate, PLAYED)
-}
-
-/// The input topics `drive` plays.
-const PLAYED: &str =
-    "/camera/image_raw,/camera/image_raw/compressed,/camera/camera_info,/detections";
-
-/// As [`drive`], playing `topics` (comma-separated) of the bag.
-fn drive_topics(
-    dir: &Path,
-    bag: &Path,
-    node_params: &[&str],
-    rate: &str,
-    topics: &str,
-) -> (serde_json::Value, PathBuf) {
-    let d = domain();
-    let recorded = dir.join("recorded.mcap");
-    let mut rec = Proc::start(
-        "record",
-        dir,
-        d,
-        &[
-            "bag",
-            "record",
-            "-o",
-            recorded.to_str().unwrap(),
-            "--loopback-only",
-        ],
-    );
-    let mut args = vec!["node", "--ros-args", "-p", "loopback_only:=true"];
-    args.extend(NODE_INPUTS);
-    args.extend(node_params);
-    let mut node = Proc::start("node", dir, d, &args);
-    node.wait_for_log("metapose node running", Duration::from_secs(60));
-    // The recorder must see the node's publishers before any output exists (volatile QoS).
-    for t in [
-        "/metapose/pose_failures",
-        "/metapose/detections_3d",
-        "/metapose/accepted",
-        "/metapose/reestimate",
-        "/tf",
-    ] {
-        rec.wait_for_log(&format!("publisher found on {t}"), Duration::from_secs(60));
-    }
-    std::thread::sleep(Duration::from_secs(1));
-    let play = Proc::start(
-        "play",
-        dir,
-        d,
-        &[
-            "bag",
-            "play",
-            bag.to_str().unwrap(),
-            "--loopback-only",
-            "--rate",
-            rate,
-            "--wait-for-subscribers",
-            "20",
-            "--topics",
-            topics,
-        ],
-    );
-    let played = last_json(&play.success(Duration::from_secs(300)));
-    assert_eq!(
-        played["unmatched_topics"].as_array().map(Vec::len),
-        Some(0),
-        "node did not subscribe to every input: {played}"
-    );
-    std::thread::sleep(Duration::from_secs(2));
-    node.interrupt();
-    let summary = last_json(&node.success(Duration::from_secs(60)));
-    std::thread::sleep(Duration::from_secs(1));
-    rec.interrupt();
-    rec.success(Duration::from_secs(30));
-    (summary, recorded)
 }
 
 fn by_stamp<T>(items: Vec<T>, header: impl Fn(&T) -> &Header) -> BTreeMap<u64, Vec<T>> {
@@ -423,6 +337,14 @@ fn node_answers_like_replay(
             assert_eq!(t.transform, Transform::from(&d.results[0].pose.pose));
         }
     }
+    let live_markers = messages::<MarkerArray>(&recorded, &topic("markers"));
+    let offline_markers = messages::<MarkerArray>(&replayed, &topic("markers"));
+    assert_eq!(live_markers.len(), 100, "one MarkerArray per frame");
+    assert_eq!(
+        format!("{live_markers:?}"),
+        format!("{offline_markers:?}"),
+        "markers differ between node and replay"
+    );
     let live_requests: Vec<_> = messages::<ReestimationRequest>(&recorded, &topic("reestimate"));
     let offline_requests: Vec<_> = messages::<ReestimationRequest>(&replayed, &topic("reestimate"));
     assert!(!live_requests.is_empty());

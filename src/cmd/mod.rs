@@ -1,6 +1,7 @@
 //! One module per subcommand; each exposes `Args` (clap) and `run(args) -> anyhow::Result<()>`.
 
 pub mod bag;
+pub mod card;
 pub mod config;
 pub mod eval;
 pub mod metrics;

@@ -3,6 +3,7 @@
 //! `onnx`).
 
 pub mod card;
+pub mod card_writer;
 pub mod crop;
 pub mod decode;
 pub mod model;

@@ -162,6 +162,40 @@ impl std::fmt::Debug for KeypointNetwork {
     }
 }
 
+/// The inputs and outputs of the ONNX graph at `path` as onnxruntime reads them, with their
+/// shapes (`-1` for a dynamic dimension; empty for a non-tensor value).
+///
+/// # Errors
+/// [`NetworkError`] for a missing onnxruntime or a file onnxruntime cannot load.
+pub fn graph_tensors(
+    path: &Path,
+) -> Result<
+    (
+        Vec<super::card_writer::GraphTensor>,
+        Vec<super::card_writer::GraphTensor>,
+    ),
+    NetworkError,
+> {
+    let session = Session::builder(environment()?)?
+        .with_intra_threads(1)?
+        .commit_from_file(path)?;
+    let tensor = |name: &str, shape: Option<&[i64]>| super::card_writer::GraphTensor {
+        name: name.to_string(),
+        shape: shape.map(<[i64]>::to_vec).unwrap_or_default(),
+    };
+    let inputs = session
+        .inputs()
+        .iter()
+        .map(|i| tensor(i.name(), i.dtype().tensor_shape().map(|s| &s[..])))
+        .collect();
+    let outputs = session
+        .outputs()
+        .iter()
+        .map(|o| tensor(o.name(), o.dtype().tensor_shape().map(|s| &s[..])))
+        .collect();
+    Ok((inputs, outputs))
+}
+
 impl KeypointNetwork {
     /// Loads the card at `card_path` and the model it names (beside the card), with `threads`
     /// intra-op threads, and checks the model's input and output against the card.

@@ -16,6 +16,7 @@ use crate::ros::msgs::metapose_msgs::{GroundTruthArray, PoseFailureArray, Reesti
 use crate::ros::msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+use crate::ros::msgs::visualization_msgs::MarkerArray;
 use crate::ros::RosMessage;
 
 /// Recording settings.
@@ -54,6 +55,7 @@ pub fn node_output_topics(node: &str) -> Vec<(String, String)> {
         ),
         ("/diagnostics".into(), DiagnosticArray::TYPE_NAME.into()),
         ("/tf".into(), TFMessage::TYPE_NAME.into()),
+        (format!("{n}/markers"), MarkerArray::TYPE_NAME.into()),
     ]
 }
 
@@ -178,7 +180,8 @@ pub fn record(out: &Path, options: &RecordOptions) -> Result<RecordSummary, Reco
             };
             let (id, stream) = dispatch!(ty.as_str(), subscribe(ctx);
                 Image, CompressedImage, CameraInfo, Detection2DArray, Detection3DArray,
-                DiagnosticArray, PoseFailureArray, ReestimationRequest, GroundTruthArray, TFMessage)?;
+                DiagnosticArray, PoseFailureArray, ReestimationRequest, GroundTruthArray, TFMessage,
+                MarkerArray)?;
             topic_of.insert(id, topic.clone());
             streams.push(stream);
         }

@@ -155,3 +155,98 @@ pub fn messages<T: RosMessage>(bag: &Path, topic: &str) -> Vec<T> {
         .map(|m| m.decode::<T>().unwrap())
         .collect()
 }
+
+/// The node's input remappings for the topics `bag from-bop` writes.
+pub const NODE_INPUTS: [&str; 4] = [
+    "-r",
+    "image:=/camera/image_raw",
+    "-r",
+    "camera_info:=/camera/camera_info",
+];
+
+/// Records the node's outputs while `bag` is played into it (`bag play` at `rate`, `bag record`,
+/// the node with `node_params`, all on loopback in a domain of their own); returns (the node's
+/// JSON summary, the recorded results bag).
+pub fn drive(
+    dir: &Path,
+    bag: &Path,
+    node_params: &[&str],
+    rate: &str,
+) -> (serde_json::Value, PathBuf) {
+    drive_topics(dir, bag, node_params, rate, PLAYED)
+}
+
+/// The input topics `drive` plays.
+pub const PLAYED: &str =
+    "/camera/image_raw,/camera/image_raw/compressed,/camera/camera_info,/detections";
+
+/// As [`drive`], playing `topics` (comma-separated) of the bag.
+pub fn drive_topics(
+    dir: &Path,
+    bag: &Path,
+    node_params: &[&str],
+    rate: &str,
+    topics: &str,
+) -> (serde_json::Value, PathBuf) {
+    let d = domain();
+    let recorded = dir.join("recorded.mcap");
+    let mut rec = Proc::start(
+        "record",
+        dir,
+        d,
+        &[
+            "bag",
+            "record",
+            "-o",
+            recorded.to_str().unwrap(),
+            "--loopback-only",
+        ],
+    );
+    let mut args = vec!["node", "--ros-args", "-p", "loopback_only:=true"];
+    args.extend(NODE_INPUTS);
+    args.extend(node_params);
+    let mut node = Proc::start("node", dir, d, &args);
+    node.wait_for_log("metapose node running", Duration::from_secs(60));
+    // The recorder must see the node's publishers before any output exists (volatile QoS).
+    for t in [
+        "/metapose/pose_failures",
+        "/metapose/detections_3d",
+        "/metapose/accepted",
+        "/metapose/reestimate",
+        "/tf",
+        "/metapose/markers",
+    ] {
+        rec.wait_for_log(&format!("publisher found on {t}"), Duration::from_secs(60));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let play = Proc::start(
+        "play",
+        dir,
+        d,
+        &[
+            "bag",
+            "play",
+            bag.to_str().unwrap(),
+            "--loopback-only",
+            "--rate",
+            rate,
+            "--wait-for-subscribers",
+            "20",
+            "--topics",
+            topics,
+        ],
+    );
+    let played = last_json(&play.success(Duration::from_secs(300)));
+    assert_eq!(
+        played["unmatched_topics"].as_array().map(Vec::len),
+        Some(0),
+        "node did not subscribe to every input: {played}"
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    node.interrupt();
+    let summary = last_json(&node.success(Duration::from_secs(60)));
+    std::thread::sleep(Duration::from_secs(1));
+    rec.interrupt();
+    rec.success(Duration::from_secs(30));
+    (summary, recorded)
+}
