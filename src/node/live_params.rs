@@ -104,7 +104,7 @@ impl LiveRules {
         scratch.set(name, &v).map_err(|e| e.to_string())?;
         match name {
             "tau_deg" => {
-                if scratch.gate_risk > 0.0 {
+                if scratch.gate_risk > 0.0 && scratch.tau_deg != self.config.tau_deg {
                     return Err("tau_deg cannot change while gate_risk is set (the risk gate's thresholds are for the τ at start)".into());
                 }
                 if !self.taus.contains(&scratch.tau_deg) {
@@ -147,15 +147,19 @@ impl LiveRules {
             options = options.declare_parameter(&name, value);
         }
         let check = rules.clone();
-        let on = armed.clone();
+        let (checking, on) = (armed.clone(), armed.clone());
+        // The store checks the declared values at start too: they are the node's own.
         let options = options
             .parameter_validator(Box::new(move |name, value| {
+                if !checking.load(Ordering::SeqCst) {
+                    return Ok(());
+                }
                 check.check(name, value).map(|_| ())
             }))
             .parameter_set_action(Box::new(move |name, value| {
-                let change = rules.check(name, value)?;
                 // The store runs the action for the declared values at start: nothing changes.
                 if on.load(Ordering::SeqCst) {
+                    let change = rules.check(name, value)?;
                     tracing::info!(parameter = name, value = ?value, "parameter changed");
                     match change {
                         Change::Cooldown(_) => {
@@ -240,5 +244,9 @@ mod tests {
             .check("tau_deg", &ParameterValue::Double(10.0))
             .unwrap_err()
             .contains("gate_risk"));
+        assert_eq!(
+            r.check("tau_deg", &ParameterValue::Double(5.0)),
+            Ok(Change::Tau(5.0))
+        );
     }
 }
