@@ -198,8 +198,8 @@ pub struct ReplayOutput {
 impl ReplayOutput {
     /// Runs the paper's protocol on the records and writes the report folder `dir` (as
     /// `metapose eval` does, without the conformal baseline, which needs a calibration split);
-    /// returns the report's Markdown, or `None` when the bag had no ground truth for its
-    /// detections (no records, no report).
+    /// returns the report's short summary ([`crate::eval::report::Report::headline`]), or
+    /// `None` when the bag had no ground truth for its detections (no records, no report).
     ///
     /// # Errors
     /// [`FolderError`] when the folder cannot be written.
@@ -214,7 +214,7 @@ impl ReplayOutput {
             return Ok(None);
         }
         let runtime = runtime_table(&self.records);
-        let (_, md) = write_report_folder(
+        let (report, _) = write_report_folder(
             dir,
             bag_name,
             &mut self.records,
@@ -225,7 +225,7 @@ impl ReplayOutput {
                 ..Default::default()
             },
         )?;
-        Ok(Some(md))
+        Ok(Some(report.headline()))
     }
 }
 

@@ -246,7 +246,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             seed: args.seed,
         };
         match out.write_report(dir, &args.bag.display().to_string(), &card, &settings)? {
-            Some(md) => eprint!("{md}"),
+            Some(headline) => eprint!("{headline}"),
             None => tracing::warn!("the bag has no ground truth for its detections: no report"),
         }
     }

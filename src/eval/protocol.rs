@@ -150,6 +150,10 @@ pub struct ProtocolOutcome {
     pub predictions: BTreeMap<String, Vec<FoldPredictions>>,
     /// The detector trained on each fold, per object (`None` where a fold had one class).
     pub detectors: BTreeMap<String, Vec<Option<Detector>>>,
+    /// The object folds that got no detector, `object/fold` (their test samples are left out).
+    pub untrained: Vec<String>,
+    /// Object folds in all (objects × k).
+    pub object_folds: usize,
 }
 
 /// Runs reverse k-fold for one method at one τ over every object.
@@ -238,13 +242,13 @@ pub fn reverse_kfold(
         mean_over_objects.push(this_fold);
     }
     if !missing.is_empty() {
-        tracing::warn!(
+        tracing::debug!(
             method,
             tau_deg,
             untrained = missing.len(),
             of = k * samples.len(),
             which = %missing.join(" "),
-            "object folds without a detector (training fold of one class or unusable): their test samples are left out"
+            "object folds without a detector"
         );
     }
     let mut rows = Vec::new();
@@ -277,6 +281,8 @@ pub fn reverse_kfold(
         rows,
         predictions,
         detectors,
+        untrained: missing,
+        object_folds: k * samples.len(),
     }
 }
 

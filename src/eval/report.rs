@@ -251,6 +251,85 @@ pub struct Assessments<'a> {
     pub repair: Option<RepairSettings>,
 }
 
+impl Report {
+    /// A few lines for a terminal: detections scored, then per τ each method's pooled AUROC /
+    /// AUPRC (geodesic labels, %, mean ± std over folds); report.md has everything.
+    pub fn headline(&self) -> String {
+        let mut out = format!(
+            "{} detections, {} scored. AUROC / AUPRC, all objects (%, mean ± std over {} folds):\n",
+            self.detections, self.scored, self.protocol.folds
+        );
+        let mut taus: Vec<f64> = self
+            .results
+            .iter()
+            .filter(|r| r.row.tau_deg.is_finite())
+            .map(|r| r.row.tau_deg)
+            .collect();
+        taus.sort_by(f64::total_cmp);
+        taus.dedup();
+        for tau in taus {
+            let rows: Vec<String> = self
+                .results
+                .iter()
+                .filter(|r| r.row.tau_deg == tau && r.labels == "geodesic" && r.row.object == "all")
+                .map(|r| {
+                    format!(
+                        "{} {:.1} ± {:.1} / {:.1} ± {:.1}",
+                        r.row.method,
+                        100.0 * r.row.auroc.mean,
+                        100.0 * r.row.auroc.std,
+                        100.0 * r.row.auprc.mean,
+                        100.0 * r.row.auprc.std
+                    )
+                })
+                .collect();
+            let rate = self
+                .results
+                .iter()
+                .find(|r| r.row.tau_deg == tau && r.labels == "geodesic" && r.row.object == "all")
+                .map_or(f64::NAN, |r| r.row.failure_rate);
+            out.push_str(&format!(
+                "  τ = {tau}° ({:.1} % fail): {}\n",
+                100.0 * rate,
+                rows.join("; ")
+            ));
+        }
+        out
+    }
+}
+
+/// The object folds left without a detector over a whole evaluation, for one log line.
+#[derive(Default)]
+struct Untrained {
+    folds: usize,
+    of: usize,
+    runs: usize,
+    worst: Option<(usize, usize, String)>,
+}
+
+impl Untrained {
+    fn add(&mut self, out: &super::protocol::ProtocolOutcome, run: &str) {
+        let n = out.untrained.len();
+        self.folds += n;
+        self.of += out.object_folds;
+        self.runs += usize::from(n > 0);
+        if n > 0 && self.worst.as_ref().is_none_or(|w| n > w.0) {
+            self.worst = Some((n, out.object_folds, run.to_string()));
+        }
+    }
+
+    fn warn(&self) {
+        if let Some((n, of, run)) = &self.worst {
+            tracing::warn!(
+                "{} of {} object folds in {} method runs had a training fold of one class and no detector; their test samples are left out of those folds' metrics (most: {n} of {of}, {run})",
+                self.folds,
+                self.of,
+                self.runs
+            );
+        }
+    }
+}
+
 /// Runs the protocol over the records for every method, τ and label variant; fills each
 /// record's `fold` and `p_fail` (the mean over the k − 1 detectors that tested it, geodesic
 /// labels) and returns the report. With `assessments`, also the risk gate of Meta Pose at
@@ -287,6 +366,7 @@ pub fn evaluate(
     let mut results = Vec::new();
     let mut risk_gate = Vec::new();
     let mut repair = Vec::new();
+    let mut untrained = Untrained::default();
     for &tau in &settings.taus_deg {
         for method in Method::ALL {
             for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
@@ -357,6 +437,7 @@ pub fn evaluate(
                     .samples;
                     risk_gate.extend(assess(&out, &held_out, tau, &RISK_TARGETS, confidence));
                 }
+                untrained.add(&out, &format!("{} at {tau}° ({variant})", method.name()));
                 results.extend(out.rows.into_iter().map(|row| ReportRow {
                     row,
                     labels: variant.to_string(),
@@ -395,6 +476,7 @@ pub fn evaluate(
                 TranslationLabels::Translation => truth.share,
                 TranslationLabels::Add => 0.1,
             };
+            untrained.add(&out, &format!("{} ({})", method.name(), labels.name()));
             results.extend(out.rows.into_iter().map(|row| ReportRow {
                 row,
                 labels: labels.name().to_string(),
@@ -402,6 +484,7 @@ pub fn evaluate(
             }));
         }
     }
+    untrained.warn();
     Report {
         dataset: dataset.to_string(),
         detections: records.len(),
