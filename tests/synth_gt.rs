@@ -397,3 +397,53 @@ fn cli_writes_a_dataset_and_reports_the_histogram() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("models_info.json"));
 }
+
+#[test]
+fn a_sequence_moves_the_camera_smoothly_around_objects_that_stay_put() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = config(tmp.path(), 11);
+    cfg.scenes = 3;
+    cfg.images_per_scene = 6;
+    cfg.sequence = true;
+    generate(&cfg);
+    let frames: Vec<_> = BopDataset::open(tmp.path(), "test")
+        .unwrap()
+        .frames(ReadOptions::default())
+        .map(|f| f.unwrap())
+        .collect();
+    assert_eq!(frames.len(), 18);
+    for pair in frames.windows(2).filter(|w| w[0].scene_id == w[1].scene_id) {
+        let (a, b) = (&pair[0], &pair[1]);
+        let (wa, wb) = (
+            a.world_to_camera.expect("camera pose"),
+            b.world_to_camera.expect("camera pose"),
+        );
+        // Consecutive frames, 1/15 s apart: a small step of the camera.
+        let turn = metapose::geometry::rotation_error_deg(&wa.rotation, &wb.rotation);
+        let (ca, cb) = (wa.inverse().translation_mm, wb.inverse().translation_mm);
+        assert!(
+            turn < 4.0,
+            "scene {} turns {turn}° between frames",
+            a.scene_id
+        );
+        assert!(
+            (ca - cb).norm() < 80.0,
+            "camera moves {} mm",
+            (ca - cb).norm()
+        );
+        assert!(turn > 0.0 || (ca - cb).norm() > 0.0, "the camera moves");
+        // Every object seen in both frames has one pose in the world.
+        for ga in &a.instances {
+            let Some(gb) = b.instances.iter().find(|g| g.obj_id == ga.obj_id) else {
+                continue;
+            };
+            let in_world_a = wa.inverse().compose(&ga.pose);
+            let in_world_b = wb.inverse().compose(&gb.pose);
+            assert!(
+                metapose::geometry::rotation_error_deg(&in_world_a.rotation, &in_world_b.rotation)
+                    < 1e-6
+            );
+            assert!((in_world_a.translation_mm - in_world_b.translation_mm).norm() < 1e-6);
+        }
+    }
+}

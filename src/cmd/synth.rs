@@ -45,6 +45,10 @@ pub struct Args {
     /// Only write the contact sheet of an existing dataset at --out (no rendering).
     #[arg(long)]
     sheet_only: bool,
+    /// Each scene's images are consecutive frames of one smooth camera motion (orbit, approach
+    /// or hand-held, 15 frames/s) around static objects; no occlusion control.
+    #[arg(long)]
+    sequence: bool,
 }
 
 /// Runs `metapose synth`.
@@ -65,6 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.view_candidates = args.view_candidates;
     cfg.motion_blur_fraction = args.motion_blur;
     cfg.writer_threads = args.writer_threads;
+    cfg.sequence = args.sequence;
     if args.sheet_only {
         let sheet = args
             .contact_sheet

@@ -34,6 +34,9 @@ pub struct SynthConfig {
     pub writer_threads: usize,
     /// Exactly this many target objects per scene (else 3–8 at random).
     pub objects_per_scene: Option<usize>,
+    /// Each scene's images are consecutive frames of one smooth camera motion
+    /// ([`super::trajectory`]) instead of independent views (no occlusion control then).
+    pub sequence: bool,
 }
 
 impl SynthConfig {
@@ -52,6 +55,7 @@ impl SynthConfig {
             motion_blur_fraction: 0.15,
             writer_threads: 2,
             objects_per_scene: None,
+            sequence: false,
         }
     }
 }

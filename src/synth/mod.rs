@@ -14,6 +14,11 @@
 //! target is rendered. The target is LM-O's histogram ([`histogram::LMO_FRACTIONS`]), reweighted
 //! towards heavy occlusion by `occlusion_shift` ([`histogram::target_fractions`]).
 //!
+//! **Sequences** (`sequence`): a scene's images are consecutive frames of one smooth camera
+//! motion ([`trajectory`]: orbit, approach or hand-held, 15 frames/s) around its static objects,
+//! with no occlusion control; occluders come and go as the view changes. The camera pose of
+//! every image is in `scene_camera.json` (`cam_R_w2c`, `cam_t_w2c`) either way.
+//!
 //! **Ground truth** follows bop_toolkit's `calc_gt_info.py`, computed exactly from the renderer
 //! instead of estimated from depth: `mask` is the instance's unoccluded silhouette inside the
 //! image, `mask_visib` where its id wins the z-test, `px_count_all` counts the whole silhouette
@@ -37,6 +42,7 @@ mod assets;
 mod config;
 mod probe;
 mod setup;
+pub mod trajectory;
 mod truth;
 mod writer;
 
@@ -60,6 +66,7 @@ use histogram::Histogram;
 use image::GrayImage;
 use probe::probe_view;
 use setup::{sample_camera, setup_scene, SceneSetup};
+use trajectory::Trajectory;
 use truth::{render_image, InstanceGt};
 use writer::{copy_models, mkdir, write_job, HistogramFile, PostParams, WriteJob};
 
@@ -232,10 +239,15 @@ impl Run<'_> {
             mkdir(&dir.join(sub))?;
         }
         let mut files = SceneFiles::default();
+        let mut path = self.cfg.sequence.then(|| Trajectory::sample(&mut rng, &s));
         for im_id in 0..self.cfg.images_per_scene {
             let t0 = Instant::now();
-            let Some(cam) = self.choose_camera(&s, &mut rng, &files.hist)? else {
-                continue;
+            let cam = match path.as_mut() {
+                Some(p) => p.camera(im_id, &mut rng),
+                None => match self.choose_camera(&s, &mut rng, &files.hist)? {
+                    Some(cam) => cam,
+                    None => continue,
+                },
             };
             let t1 = Instant::now();
             let mut light = s.light.in_camera(&cam);
