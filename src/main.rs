@@ -45,13 +45,17 @@ enum Command {
 const DEFAULT_LOG: &str = "info,rustdds=off,ros2_client=error";
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG)),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_LOG));
+    let registry = tracing_subscriber::registry()
+        .with(filter)
+        .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr));
+    // A running node also puts metapose's own lines on /rosout.
+    #[cfg(feature = "ros2")]
+    let registry = registry.with(metapose::live::rosout::RosoutLayer);
+    registry.init();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Pnp(args) => cmd::pnp::run(args),

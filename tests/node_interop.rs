@@ -346,6 +346,17 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
         .contains("thresholds."));
     assert_eq!(params["set"]["successful"], true, "{params}");
     assert!(same(f(&params["after"]), change.value), "{params}");
+    // rclpy on /rosout: the node's own log line about the change, at INFO (20).
+    let logs = got["rosout"].as_array().unwrap();
+    assert!(
+        logs.iter().any(|l| l["name"] == "metapose"
+            && l["level"] == 20
+            && l["msg"].as_str().unwrap().contains(&format!(
+                "parameter changed parameter=thresholds.{}",
+                change.object
+            ))),
+        "{logs:?}"
+    );
 
     // Cyclone: /tf, one frame per accepted object, at the image's stamp under its frame, the
     // transform = the accepted pose (m, quaternion).

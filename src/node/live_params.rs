@@ -141,7 +141,7 @@ impl LiveRules {
         let armed = Arc::new(AtomicBool::new(false));
         let rules = Arc::new(self);
         let mut options = NodeOptions::new()
-            .enable_rosout(false)
+            .enable_rosout(true)
             .start_parameter_services(true);
         for (name, value) in declared {
             options = options.declare_parameter(&name, value);

@@ -145,6 +145,27 @@ fn now_time() -> Time {
     Time::from_nanos(ns)
 }
 
+/// One of the node's own log lines on `/rosout`.
+fn publish_rosout(node: &ros2_client::Node, line: crate::live::rosout::LogLine) {
+    use ros2_client::log::LogLevel;
+    use ros2_client::RosoutRaw;
+    let level = match line.level {
+        tracing::Level::ERROR => LogLevel::Error,
+        tracing::Level::WARN => LogLevel::Warn,
+        tracing::Level::INFO => LogLevel::Info,
+        _ => LogLevel::Debug,
+    };
+    node.rosout_raw(
+        ros2_client::builtin_interfaces::Time::now(),
+        level,
+        node.base_name(),
+        &line.message,
+        &line.file,
+        &line.target,
+        line.line,
+    );
+}
+
 /// Why the node could not start (bad input while running is never an error).
 #[derive(Debug, thiserror::Error)]
 pub enum NodeError {
@@ -200,6 +221,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     let (options, armed) = rules.node_options(declared, live_changes.clone(), param_tx);
     let mut node = dds::new_node_with(&context, &setup.namespace, &setup.name, options)?;
     armed.store(true, std::sync::atomic::Ordering::SeqCst);
+    let mut rosout = crate::live::rosout::attach();
     let input_qos = dds::sensor_qos(p.input_depth);
     let output_qos = dds::reliable_qos(p.output_depth);
     let (image_sub, compressed_sub) = match p.image_transport {
@@ -395,6 +417,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
                 other => intake.on_input(other),
             },
             Some(done) = done_rx.recv() => publishing.publish(done, &mut intake.stats),
+            Some(line) = rosout.recv() => publish_rosout(&node, line),
             Some(change) = param_rx.recv() => {
                 if let Change::Cooldown(s) = change {
                     publishing.cooldown.set_period_s(s);
@@ -417,6 +440,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         publishing.publish(done, &mut intake.stats);
     }
     let _ = worker.join();
+    crate::live::rosout::detach();
     let d = intake.stats.report(&fqn, now_time());
     let _ = publishing.out.diagnostics.publish(d);
     // Give reliable writers a moment to deliver the last samples before the participant goes.

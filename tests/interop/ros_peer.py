@@ -13,6 +13,7 @@ node:
     ROS 2 uses): publishes vision_msgs/Detection2DArray on /detections; subscribes to
     /metapose/pose_failures (metapose_msgs/PoseFailureArray), /metapose/detections_3d, /tf
     (tf2_msgs/TFMessage) and /metapose/markers (visualization_msgs/MarkerArray).
+  - rclpy also subscribes to /rosout (rcl_interfaces/Log), the node's log lines.
   - With --set-threshold, rclpy's parameter client sets thresholds.OBJ through the node's
     parameter services once K frames have their results (a refused value first), and reads it
     back.
@@ -307,6 +308,15 @@ def main():
         if len(overlays) == 1:
             (frames_dir / "overlay.jpg").write_bytes(bytes(msg.data))
 
+    logs = []
+    from rcl_interfaces.msg import Log
+
+    node.create_subscription(
+        Log,
+        "/rosout",
+        lambda m: logs.append({"name": m.name, "level": int(m.level), "msg": m.msg}),
+        QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE),
+    )
     node.create_subscription(
         CompressedImage,
         "/metapose/overlay/compressed",
@@ -511,7 +521,8 @@ def main():
     while time.monotonic() < t_end:
         rclpy.spin_once(node, timeout_sec=0.05)
         drain()
-    out = {"pose_failures": failures, "detections_3d": dets3, "overlays": overlays, "tf": tfs, "markers": markers, "parameters": params}
+    out = {"pose_failures": failures, "detections_3d": dets3, "overlays": overlays, "tf": tfs, "markers": markers,
+           "parameters": params, "rosout": logs}
     pathlib.Path(a.out).write_text(json.dumps(out))
     node.destroy_node()
     rclpy.shutdown()
