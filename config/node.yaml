@@ -62,7 +62,8 @@ metapose:
     # raw (subscribe `image`, sensor_msgs/Image) or compressed (`image/compressed`).
     image_transport: raw
     # camera_info durability: volatile, or transient_local for a driver that publishes its
-    # camera info once, latched.
+    # camera info once, latched (reliable; that camera info then serves every image, whatever
+    # max_camera_info_age_ms says).
     camera_info_durability: volatile
     # Frame matching: image ↔ detections within slop_ms; camera info within max age.
     slop_ms: 5.0

@@ -377,7 +377,11 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         (f.output_settings(), live_changes.clone()),
         p.overlay,
     );
-    let sync = f.sync_config();
+    let mut sync = f.sync_config();
+    if p.camera_info_transient_local {
+        // A latched camera info is published once: it serves every later image, whatever its age.
+        sync.max_info_age_ns = u64::MAX;
+    }
     let mut intake = Intake {
         input: f.input_settings(),
         masks: f.masks.then(|| MaskPairing::new(sync.slop_ns, sync.queue)),
