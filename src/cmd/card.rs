@@ -142,14 +142,9 @@ fn write(a: WriteArgs) -> anyhow::Result<()> {
 fn check(a: CheckArgs) -> anyhow::Result<()> {
     let mut net = KeypointNetwork::load(&a.card, 1)?;
     let card = net.card().clone();
-    let text = std::fs::read_to_string(&a.card)?;
-    let stated: Option<String> = serde_yaml::from_str::<serde_yaml::Value>(&text)?
-        .get("onnx_sha256")
-        .and_then(|v| v.as_str())
-        .map(str::to_string);
     let onnx = a.card.parent().unwrap_or(".".as_ref()).join(&card.model);
     let actual = file_sha256(&onnx)?;
-    if let Some(s) = &stated {
+    if let Some(s) = &card.onnx_sha256 {
         if *s != actual {
             bail!(
                 "{}: onnx_sha256 {s} but {} has {actual}: the card is not this network's",

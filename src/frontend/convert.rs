@@ -367,16 +367,6 @@ pub fn frame_outputs(
             .unwrap_or_default();
         let extent = object.and_then(|o| o.extent_mm);
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
-        if settings.markers {
-            marked.push(MarkedObject {
-                name: object.map_or("", |o| o.name.as_str()),
-                verdict,
-                p_fail: r.p_fail.unwrap_or(f64::NAN),
-                status: r.status.name(),
-                pose: r.pose.as_ref(),
-                extent: object.and_then(|o| o.extent_mm.as_ref()),
-            });
-        }
         let reason = r.status.reason().unwrap_or_default();
         let p = r.p_fail.unwrap_or(f64::NAN);
         out.failures.objects.push(PoseFailure {
@@ -427,6 +417,14 @@ pub fn frame_outputs(
             },
             id: input.id.clone(),
         };
+        if settings.markers {
+            marked.push((
+                verdict,
+                p,
+                r.status.name(),
+                r.pose.is_some().then(|| det3.bbox),
+            ));
+        }
         let passes = verdict == PoseFailure::ACCEPTED
             || (settings.gate == GatePolicy::AllowNoDetector
                 && r.status == Status::NoDetector
@@ -462,7 +460,18 @@ pub fn frame_outputs(
         out.detections_3d.detections.push(det3);
     }
     if settings.markers {
-        out.markers = frame_markers(header, &marked);
+        let objects: Vec<MarkedObject<'_>> = marked
+            .iter()
+            .zip(&out.failures.objects)
+            .map(|((verdict, p_fail, status, bbox), f)| MarkedObject {
+                name: &f.class_id,
+                verdict: *verdict,
+                p_fail: *p_fail,
+                status,
+                bbox: bbox.as_ref(),
+            })
+            .collect();
+        out.markers = frame_markers(header, &objects);
     }
     out
 }

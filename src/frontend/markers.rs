@@ -2,12 +2,11 @@
 //! of its model extent at the pose coloured by verdict and a text `class p=0.12` above it; the
 //! array starts with DELETEALL, so the markers of earlier frames never linger.
 
-use crate::geometry::Pose;
-use crate::keypoints::ModelExtent;
 use crate::ros::msgs::builtin_interfaces::Duration;
 use crate::ros::msgs::geometry_msgs::{self, Point, Vector3};
 use crate::ros::msgs::metapose_msgs::PoseFailure;
 use crate::ros::msgs::std_msgs::{ColorRGBA, Header};
+use crate::ros::msgs::vision_msgs::BoundingBox3D;
 use crate::ros::msgs::visualization_msgs::{Marker, MarkerArray};
 
 /// Marker namespace.
@@ -26,10 +25,9 @@ pub struct MarkedObject<'a> {
     pub p_fail: f64,
     /// Status name, shown for unscored objects.
     pub status: &'a str,
-    /// Estimated pose, model → camera, mm.
-    pub pose: Option<&'a Pose>,
-    /// The model's bounding box, mm.
-    pub extent: Option<&'a ModelExtent>,
+    /// The object's `Detection3D` box at its estimated pose (camera frame, m; zero-sized
+    /// without a model extent); `None` without a pose.
+    pub bbox: Option<&'a BoundingBox3D>,
 }
 
 /// Green for accepted, red for rejected, grey for unscored.
@@ -52,35 +50,26 @@ pub fn frame_markers(header: &Header, objects: &[MarkedObject<'_>]) -> MarkerArr
         ..Default::default()
     }];
     for (i, o) in objects.iter().enumerate() {
-        let Some(pose) = o.pose else { continue };
+        let Some(bbox) = o.bbox else { continue };
         let colour = verdict_colour(o.verdict);
-        let (centre, size_m) = match o.extent {
-            Some(e) => (
-                pose.rotation * e.centre() + pose.translation_mm,
-                e.size.map(|s| s / 1000.0),
-            ),
-            None => (pose.translation_mm, [0.0; 3]),
-        };
-        if o.extent.is_some() {
+        let size = bbox.size;
+        if size.x > 0.0 || size.y > 0.0 || size.z > 0.0 {
             markers.push(Marker {
                 header: header.clone(),
                 ns: NAMESPACE.into(),
                 id: 2 * i as i32,
                 kind: Marker::CUBE,
                 action: Marker::ADD,
-                pose: geometry_msgs::Pose::from_pose_mm(&Pose::new(pose.rotation, centre)),
-                scale: Vector3 {
-                    x: size_m[0],
-                    y: size_m[1],
-                    z: size_m[2],
-                },
+                pose: bbox.center,
+                scale: size,
                 color: colour,
                 lifetime: Duration::default(),
                 ..Default::default()
             });
         }
         // Above the box in the image: the optical frame's −y, by half the box's largest side.
-        let lift_m = size_m.iter().fold(0.0f64, |a, b| a.max(*b)) / 2.0 + TEXT_HEIGHT_M;
+        let centre = bbox.center.position;
+        let lift_m = size.x.max(size.y).max(size.z) / 2.0 + TEXT_HEIGHT_M;
         let text = if o.verdict == PoseFailure::UNSCORED {
             format!("{} {}", o.name, o.status)
         } else {
@@ -94,9 +83,8 @@ pub fn frame_markers(header: &Header, objects: &[MarkedObject<'_>]) -> MarkerArr
             action: Marker::ADD,
             pose: geometry_msgs::Pose {
                 position: Point {
-                    x: centre.x / 1000.0,
-                    y: centre.y / 1000.0 - lift_m,
-                    z: centre.z / 1000.0,
+                    y: centre.y - lift_m,
+                    ..centre
                 },
                 ..Default::default()
             },
@@ -116,7 +104,6 @@ pub fn frame_markers(header: &Header, objects: &[MarkedObject<'_>]) -> MarkerArr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix3, Vector3 as V3};
 
     #[test]
     fn a_frame_clears_old_markers_then_draws_each_posed_object() {
@@ -124,10 +111,26 @@ mod tests {
             frame_id: "cam".into(),
             ..Default::default()
         };
-        let pose = Pose::new(Matrix3::identity(), V3::new(0.0, 0.0, 1000.0));
-        let extent = ModelExtent {
-            min: [-50.0, -20.0, -10.0],
-            size: [100.0, 40.0, 20.0],
+        // A 100 × 40 × 20 mm box centred 1 m ahead, unrotated; the same pose with no extent.
+        let at = geometry_msgs::Pose {
+            position: Point {
+                x: 0.0,
+                y: 0.0,
+                z: 1.0,
+            },
+            ..Default::default()
+        };
+        let boxed = BoundingBox3D {
+            center: at,
+            size: Vector3 {
+                x: 0.1,
+                y: 0.04,
+                z: 0.02,
+            },
+        };
+        let bare = BoundingBox3D {
+            center: at,
+            ..Default::default()
         };
         let objects = [
             MarkedObject {
@@ -135,24 +138,21 @@ mod tests {
                 verdict: PoseFailure::ACCEPTED,
                 p_fail: 0.12,
                 status: "ok",
-                pose: Some(&pose),
-                extent: Some(&extent),
+                bbox: Some(&boxed),
             },
             MarkedObject {
                 name: "ape",
                 verdict: PoseFailure::UNSCORED,
                 p_fail: f64::NAN,
                 status: "pnp_failed",
-                pose: None,
-                extent: Some(&extent),
+                bbox: None,
             },
             MarkedObject {
                 name: "cat",
                 verdict: PoseFailure::REJECTED,
                 p_fail: 0.88,
                 status: "ok",
-                pose: Some(&pose),
-                extent: None,
+                bbox: Some(&bare),
             },
         ];
         let m = frame_markers(&header, &objects).markers;

@@ -144,6 +144,9 @@ impl CardObject {
 pub struct ModelCard {
     /// The ONNX file name, relative to the card's folder.
     pub model: String,
+    /// The ONNX file's SHA-256 (hex), when the card states it.
+    #[serde(default)]
+    pub onnx_sha256: Option<String>,
     /// Input tensor.
     pub input: InputSpec,
     /// Output tensor.

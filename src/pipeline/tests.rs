@@ -74,6 +74,7 @@ fn card() -> ModelCard {
         .collect();
     ModelCard {
         model: "placed".into(),
+        onnx_sha256: None,
         input: InputSpec {
             name: "input".into(),
             height: 128,
