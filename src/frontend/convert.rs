@@ -422,7 +422,7 @@ pub fn frame_outputs(
                 verdict,
                 p,
                 r.status.name(),
-                r.pose.is_some().then(|| det3.bbox),
+                r.pose.is_some().then_some(det3.bbox),
             ));
         }
         let passes = verdict == PoseFailure::ACCEPTED
