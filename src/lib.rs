@@ -47,4 +47,5 @@ pub mod ros;
 pub mod sync;
 #[cfg(feature = "render")]
 pub mod synth;
+pub mod temporal;
 pub mod tf;

@@ -60,6 +60,10 @@ pub struct Args {
     /// Leave the repair of flagged poses out of the report.
     #[arg(long)]
     no_repair: bool,
+    /// Leave self-consistency across time out of the report (`metapose-temporal` rows and
+    /// the `temporal` block, made by default when the split has camera poses).
+    #[arg(long)]
+    no_temporal: bool,
     /// Network, PnP and the params file (Meta Pose-Full's meshes are the dataset's
     /// `models/`).
     #[command(flatten)]
@@ -125,6 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         risk_gate: (!args.no_risk_gate).then_some(config.gate_confidence),
         translation_share: (!args.no_translation).then_some(args.translation_share),
         repair: !args.no_repair,
+        temporal: !args.no_temporal,
     };
     // One bar per split the pipeline runs on (none for a cache hit).
     let mut bar: Option<(String, indicatif::ProgressBar)> = None;

@@ -186,6 +186,8 @@ mod tests {
             p_fail: BTreeMap::new(),
             conformal: None,
             render: None,
+            temporal: None,
+            consensus_err_deg: None,
             timing_us: BTreeMap::new(),
         }
     }

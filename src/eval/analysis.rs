@@ -598,6 +598,8 @@ pub(crate) mod tests {
             p_fail: p.iter().map(|&(k, v)| (k.to_string(), v)).collect(),
             conformal: None,
             render: None,
+            temporal: None,
+            consensus_err_deg: None,
             timing_us: BTreeMap::new(),
         }
     }

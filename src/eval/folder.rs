@@ -77,6 +77,8 @@ pub struct ReportExtras {
     pub translation: Option<TranslationTruth>,
     /// Repair flagged poses as the pipeline's PnP would.
     pub repair: Option<RepairSettings>,
+    /// The tracker's run over the records and how to assess the gates along its tracks.
+    pub temporal: Option<(super::temporal::Tracking, super::report::TemporalAssessment)>,
 }
 
 /// Runs the protocol on `records` (folds and predictions are written into them) and writes the
@@ -102,6 +104,7 @@ pub fn write_report_folder(
             .map(|(records, confidence)| (records.as_slice(), *confidence)),
         translation: extras.translation.as_ref(),
         repair: extras.repair,
+        temporal: extras.temporal.as_ref().map(|(t, a)| (t, *a)),
     };
     let mut report = evaluate(
         dataset,

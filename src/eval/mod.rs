@@ -13,4 +13,5 @@ pub mod repair;
 pub mod report;
 pub mod risk_gate;
 pub mod runtime;
+pub mod temporal;
 pub mod translation;

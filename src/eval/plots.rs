@@ -1051,6 +1051,8 @@ mod tests {
                     p_fail,
                     conformal: None,
                     render: None,
+                    temporal: None,
+                    consensus_err_deg: None,
                     timing_us: BTreeMap::new(),
                 }
             })
@@ -1098,6 +1100,7 @@ mod tests {
             sample_efficiency: Vec::new(),
             risk_gate: Vec::new(),
             repair: Vec::new(),
+            temporal: None,
         }
     }
 
@@ -1286,6 +1289,8 @@ mod tests {
                     p_fail: BTreeMap::new(),
                     conformal: None,
                     render: None,
+                    temporal: None,
+                    consensus_err_deg: None,
                     timing_us: BTreeMap::new(),
                 });
             }

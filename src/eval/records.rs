@@ -74,6 +74,14 @@ pub struct Record {
     /// Render and mask consistency at the PnP pose (Meta Pose-Full), when it was run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub render: Option<RenderCheck>,
+    /// Temporal features against the detection's track in the world frame (filled by
+    /// `eval::temporal::annotate` when the dataset has camera poses).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temporal: Option<crate::temporal::TemporalFeatures>,
+    /// Geodesic rotation error of the track's consensus (of the earlier frames) at this
+    /// frame, degrees, when the track had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub consensus_err_deg: Option<f64>,
     /// Stage timings of this detection, µs (`keypoints`, `pnp`, `features`, `detector`).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub timing_us: BTreeMap<String, f64>,

@@ -15,9 +15,14 @@ use super::risk_gate::{assess, RiskGateRow, RISK_TARGETS};
 use super::translation::{TranslationLabels, TranslationTruth};
 use crate::conformal::PoseSpread;
 use crate::detector::Regularisation;
+use super::temporal::{
+    assess as assess_gates, consensus_failure_rates, verdicts, ConsensusRate, TemporalBlock,
+    Tracking,
+};
 use crate::features::{
     feature_names, full_feature_names, max_uncertainty, TRANSLATION_FEATURE_NAMES,
 };
+use crate::temporal::{StabilityGate, TemporalFeatures};
 
 /// A failure-detection method of the report.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -35,6 +40,9 @@ pub enum Method {
     /// Render-free Meta Pose with C chosen per object and fold by inner 3-fold cross-validation
     /// on the training fold (not in the paper: an extra row beside its C = 1).
     MetaPoseCv,
+    /// Render-free Meta Pose plus the detection's temporal features against its track in the
+    /// world frame (not in the paper; [`crate::temporal`], `Record::temporal`).
+    MetaPoseTemporal,
     /// Translation failures (not in the paper): render-free features plus
     /// [`crate::features::translation_features`], labelled by the translation error or ADD(-S)
     /// against a share of the object's diameter ([`super::translation`]).
@@ -43,12 +51,13 @@ pub enum Method {
 
 impl Method {
     /// Every rotation-failure method, in the report's order (the paper's table rows).
-    pub const ALL: [Method; 5] = [
+    pub const ALL: [Method; 6] = [
         Method::MaxConfidence,
         Method::Conformal,
         Method::MetaPose,
         Method::MetaPoseFull,
         Method::MetaPoseCv,
+        Method::MetaPoseTemporal,
     ];
 
     /// The method of a name ([`Method::name`]).
@@ -67,6 +76,7 @@ impl Method {
             Method::Conformal => "conformal",
             Method::MetaPoseFull => "metapose-full",
             Method::MetaPoseCv => "metapose-cv",
+            Method::MetaPoseTemporal => "metapose-temporal",
             Method::MetaPoseTranslation => "metapose-translation",
         }
     }
@@ -86,6 +96,11 @@ impl Method {
             Method::MaxConfidence => vec!["u_max".to_string()],
             Method::Conformal => PoseSpread::NAMES.iter().map(|s| s.to_string()).collect(),
             Method::MetaPoseFull => full_feature_names(k),
+            Method::MetaPoseTemporal => {
+                let mut names = feature_names(k);
+                names.extend(TemporalFeatures::NAMES.iter().map(|s| s.to_string()));
+                names
+            }
             Method::MetaPoseTranslation => {
                 let mut names = feature_names(k);
                 names.extend(TRANSLATION_FEATURE_NAMES.iter().map(|s| s.to_string()));
@@ -104,6 +119,11 @@ impl Method {
             )]),
             Method::Conformal => r.conformal.map(|c| c.features().to_vec()),
             Method::MetaPoseFull => r.full_features(model),
+            Method::MetaPoseTemporal => {
+                let mut row = r.features(model)?;
+                row.extend(r.temporal?.row());
+                Some(row)
+            }
             Method::MetaPoseTranslation => r.translation_features(model),
         }
     }
@@ -158,6 +178,10 @@ pub struct Report {
     /// Repair of Meta Pose's flagged poses per τ (all objects).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub repair: Vec<RepairRow>,
+    /// Self-consistency across time (datasets with camera poses): tracking, the consensus
+    /// pose's failure rate, the gates along the tracks.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temporal: Option<TemporalBlock>,
 }
 
 /// The protocol block of `report.json`.
@@ -249,6 +273,21 @@ pub struct Assessments<'a> {
     pub translation: Option<&'a TranslationTruth>,
     /// Repair flagged poses as the pipeline's PnP would (`Report::repair`).
     pub repair: Option<RepairSettings>,
+    /// What `eval::temporal::annotate` saw, and the stability gate to assess
+    /// (`Report::temporal`).
+    pub temporal: Option<(&'a Tracking, TemporalAssessment)>,
+}
+
+/// How the temporal block assesses the gates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TemporalAssessment {
+    /// The stability gate.
+    pub gate: StabilityGate,
+    /// The tracker's settings (reported).
+    pub tracker: crate::temporal::TemporalConfig,
+    /// A track is confident enough to stand in for a flagged frame with this many earlier
+    /// frames and this agreement share.
+    pub confident: (usize, f64),
 }
 
 impl Report {
@@ -367,6 +406,8 @@ pub fn evaluate(
     let mut risk_gate = Vec::new();
     let mut repair = Vec::new();
     let mut untrained = Untrained::default();
+    // Per-fold test verdicts of the methods the temporal block compares, by (method, τ bits).
+    let mut tested = BTreeMap::new();
     for &tau in &settings.taus_deg {
         for method in Method::ALL {
             for (variant, sym) in [("geodesic", false), ("symmetry-aware", true)] {
@@ -410,6 +451,9 @@ pub fn evaluate(
                             records[i].p_fail.insert(key.clone(), s / n as f64);
                         }
                     }
+                }
+                if !sym && matches!(method, Method::MetaPose | Method::MetaPoseTemporal) {
+                    tested.insert((method.name(), tau.to_bits()), verdicts(&out, &owner));
                 }
                 if let (Some(settings), Method::MetaPose, false) =
                     (&assessments.repair, method, sym)
@@ -485,6 +529,54 @@ pub fn evaluate(
         }
     }
     untrained.warn();
+    let temporal = assessments.temporal.map(|(tracking, how)| {
+        let names: BTreeMap<u32, String> = model_keypoints
+            .iter()
+            .map(|(&id, (name, _))| (id, name.clone()))
+            .collect();
+        let mut gates = Vec::new();
+        for &tau in &settings.taus_deg {
+            let Some(single) = tested.get(&(Method::MetaPose.name(), tau.to_bits())) else {
+                continue;
+            };
+            let temporal = tested.get(&(Method::MetaPoseTemporal.name(), tau.to_bits()));
+            gates.extend(assess_gates(
+                records,
+                &names,
+                single,
+                temporal,
+                tau,
+                &how.gate,
+                how.confident,
+            ));
+        }
+        let (eps_consensus, eps_single, consensus_detections) =
+            consensus_failure_rates(records, 5.0);
+        TemporalBlock {
+            frames: tracking.frames,
+            tracks: tracking.tracks,
+            tf_missing: tracking.tf_missing,
+            eps_consensus,
+            eps_single,
+            consensus_detections,
+            consensus_rates: settings
+                .taus_deg
+                .iter()
+                .map(|&tau| {
+                    let (consensus, single, _) = consensus_failure_rates(records, tau);
+                    ConsensusRate {
+                        tau_deg: tau,
+                        consensus,
+                        single,
+                    }
+                })
+                .collect(),
+            stability_gate: how.gate,
+            tracker: how.tracker,
+            gates,
+            symmetric: tracking.symmetric.clone(),
+        }
+    });
     Report {
         dataset: dataset.to_string(),
         detections: records.len(),
@@ -504,6 +596,7 @@ pub fn evaluate(
         sample_efficiency: Vec::new(),
         risk_gate,
         repair,
+        temporal,
     }
 }
 
@@ -586,12 +679,91 @@ pub fn markdown(report: &Report) -> String {
         let _ = writeln!(md);
     }
     md.push_str(&translation_markdown(report));
+    if let Some(t) = &report.temporal {
+        md.push_str(&temporal_markdown(t));
+    }
     if !report.timing_us.is_empty() {
         let _ = writeln!(md, "## Timing (median µs per detection)\n");
         for (k, v) in &report.timing_us {
             let _ = writeln!(md, "- {k}: {v:.1}");
         }
     }
+    md
+}
+
+/// The temporal block: tracking, consensus against single frames, the gates along the tracks.
+fn temporal_markdown(t: &TemporalBlock) -> String {
+    let mut md = String::from("## Self-consistency across time\n\n");
+    let _ = writeln!(
+        md,
+        "{} images tracked in the world frame ({} without a camera pose), {} tracks; {} detections had a consensus of their track's earlier frames.\n",
+        t.frames, t.tf_missing, t.tracks, t.consensus_detections
+    );
+    let _ = writeln!(md, "| τ | failure rate, consensus pose | failure rate, single frame |");
+    let _ = writeln!(md, "|---|---|---|");
+    for c in &t.consensus_rates {
+        let _ = writeln!(
+            md,
+            "| {}° | {:.1} | {:.1} |",
+            c.tau_deg,
+            100.0 * c.consensus,
+            100.0 * c.single
+        );
+    }
+    let g = &t.stability_gate;
+    let _ = writeln!(
+        md,
+        "\nGates along the tracks (all objects; flips = verdict changes per 100 frames; stability gate: accepted in {} of the last {} frames and within {}° / {}·d of the consensus):\n",
+        g.k, g.n, g.max_deg, g.max_share
+    );
+    let _ = writeln!(
+        md,
+        "| τ | gate | flips / 100 frames | accepted % | failure rate of accepted % |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for row in t.gates.iter().filter(|r| r.object == "all") {
+        let gates = [("metapose", Some(row.single)), ("stability", Some(row.stability)), ("metapose-temporal", row.temporal)];
+        for (name, b) in gates {
+            let Some(b) = b else { continue };
+            let _ = writeln!(
+                md,
+                "| {}° | {name} | {:.1} | {:.1} | {:.1} |",
+                row.tau_deg,
+                b.flips_per_100,
+                100.0 * b.accepted,
+                100.0 * b.accepted_failure_rate
+            );
+        }
+    }
+    let _ = writeln!(
+        md,
+        "\n| τ | flagged frames replaced by the consensus | repaired | harmed | failure rate before % | after % |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|");
+    for row in t.gates.iter().filter(|r| r.object == "all") {
+        let c = row.consensus_repair;
+        let _ = writeln!(
+            md,
+            "| {}° | {} | {} | {} | {:.1} | {:.1} |",
+            row.tau_deg,
+            c.replaced,
+            c.repaired,
+            c.harmed,
+            100.0 * c.eps_before,
+            100.0 * c.eps_after
+        );
+    }
+    if !t.symmetric.is_empty() {
+        let _ = writeln!(
+            md,
+            "\n| symmetric object | consecutive pairs | symmetry flips of the estimates | after re-expressing by the consensus |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|");
+        for s in &t.symmetric {
+            let _ = writeln!(md, "| {} | {} | {} | {} |", s.object, s.pairs, s.flips, s.flips_canonical);
+        }
+    }
+    md.push('\n');
     md
 }
 

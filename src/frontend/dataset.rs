@@ -212,6 +212,8 @@ pub fn record_for(
         p_fail: BTreeMap::new(),
         conformal: None,
         render: r.render.clone(),
+        temporal: None,
+        consensus_err_deg: None,
         timing_us: [
             ("keypoints_per_crop", r.timings.keypoints_us),
             ("pnp", r.timings.pnp_us),

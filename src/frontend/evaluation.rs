@@ -17,7 +17,10 @@ use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, Rep
 use crate::eval::records::{merge_records, Record, RecordsError};
 use crate::eval::repair::RepairSettings;
 use crate::eval::report::{ProtocolSettings, Report};
+use crate::eval::report::TemporalAssessment;
 use crate::eval::runtime::runtime_table;
+use crate::eval::temporal::{self, objects_from_models_info, Tracking, CONFIDENT_TRACK};
+use crate::temporal::{StabilityGate, TemporalConfig};
 use crate::eval::translation::TranslationTruth;
 use crate::keypoints::{ModelCard, NetworkError};
 use crate::mesh::Mesh;
@@ -65,6 +68,9 @@ pub struct EvalConfig {
     /// Assess the risk gate on the calibration split with this confidence
     /// (`Report::risk_gate`; `None`: leave it out).
     pub risk_gate: Option<f64>,
+    /// Track the detections in the world frame when the split has camera poses
+    /// (`metapose-temporal`, `Report::temporal`).
+    pub temporal: bool,
 }
 
 /// Why an evaluation stopped.
@@ -130,6 +136,50 @@ pub struct EvalOutput {
     pub report: Report,
     /// Its Markdown (report.md).
     pub markdown: String,
+}
+
+/// Frames of a BOP split, s apart (`bag from-bop`'s default rate), for the tracker's aging.
+const FRAME_PERIOD_NS: u64 = 100_000_000;
+
+/// Runs the tracker over the evaluated split's records when its `scene_camera.json` has camera
+/// poses (`None` otherwise, logged).
+fn track_split(
+    config: &EvalConfig,
+    records: &mut [Record],
+    card: &ModelCard,
+) -> Result<Option<(Tracking, TemporalAssessment)>, EvalError> {
+    let dataset = BopDataset::open(&config.dataset, &config.split)?;
+    let mut world_to_camera = BTreeMap::new();
+    for &scene in dataset.scene_ids() {
+        for (im, camera) in dataset.scene(scene)?.camera {
+            if let Some(w2c) = camera.world_to_camera() {
+                world_to_camera.insert((scene, im), w2c);
+            }
+        }
+    }
+    if world_to_camera.is_empty() {
+        tracing::info!(split = %config.split, "no camera poses: no temporal rows");
+        return Ok(None);
+    }
+    let info = read_models_info(&config.dataset.join("models").join("models_info.json"))?;
+    let objects = objects_from_models_info(&info);
+    let names = card.objects.iter().map(|o| (o.id, o.name.clone())).collect();
+    let tracker = TemporalConfig::default();
+    let tracking = temporal::annotate(records, &world_to_camera, &objects, &names, tracker, FRAME_PERIOD_NS);
+    tracing::info!(
+        frames = tracking.frames,
+        tracks = tracking.tracks,
+        tf_missing = tracking.tf_missing,
+        "tracked in the world frame"
+    );
+    Ok(Some((
+        tracking,
+        TemporalAssessment {
+            gate: StabilityGate::default(),
+            tracker,
+            confident: CONFIDENT_TRACK,
+        },
+    )))
 }
 
 /// Runs the evaluation: calibration split (keypoints only), then Meta Pose-Full when asked,
@@ -221,6 +271,9 @@ pub fn run(
             pnp: c.pnp,
             max_ratio: c.repair_max_ratio,
         });
+    }
+    if config.temporal {
+        extras.temporal = track_split(config, &mut records, &card)?;
     }
     extras.runtime = runtime_table(&records);
     let settings = ProtocolSettings {

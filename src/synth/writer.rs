@@ -64,17 +64,29 @@ pub(super) fn copy_models(
 ) -> Result<(), SynthError> {
     let dst = cfg.out_dir.join("models");
     mkdir(&dst)?;
-    for id in info.keys() {
-        let name = format!("obj_{id:06}.ply");
-        let from = cfg.models_dir.join(&name);
-        std::fs::copy(&from, dst.join(&name)).map_err(io_err(&from))?;
+    let mut files: Vec<(String, String)> = info
+        .keys()
+        .map(|id| (format!("obj_{id:06}.ply"), format!("obj_{id:06}.ply")))
+        .collect();
+    files.push(("models_info.json".into(), "models_info.json".into()));
+    if cfg.models_dir.join("objects.yaml").exists() {
+        files.push(("objects.yaml".into(), "keypoints.yaml".into()));
     }
-    let from = cfg.models_dir.join("models_info.json");
-    std::fs::copy(&from, dst.join("models_info.json")).map_err(io_err(&from))?;
-    let yaml = cfg.models_dir.join("objects.yaml");
-    if yaml.exists() {
-        std::fs::copy(&yaml, dst.join("keypoints.yaml")).map_err(io_err(&yaml))?;
+    for (name, as_name) in files {
+        copy_unless_same(&cfg.models_dir.join(name), &dst.join(as_name))?;
     }
+    Ok(())
+}
+
+/// Copies `from` to `to`, unless both name the same file (`--models DIR/models` when writing
+/// to DIR: a copy onto itself would truncate it).
+fn copy_unless_same(from: &Path, to: &Path) -> Result<(), SynthError> {
+    if let (Ok(a), Ok(b)) = (from.canonicalize(), to.canonicalize()) {
+        if a == b {
+            return Ok(());
+        }
+    }
+    std::fs::copy(from, to).map_err(io_err(from))?;
     Ok(())
 }
 
