@@ -47,7 +47,12 @@ fn main() {
             let symmetries = if i < 2 { vec![flip] } else { vec![] };
             (
                 i + 1,
-                ObjectGeometry::new(120.0, [-50.0, -40.0, -30.0], [100.0, 80.0, 60.0], symmetries),
+                ObjectGeometry::new(
+                    120.0,
+                    [-50.0, -40.0, -30.0],
+                    [100.0, 80.0, 60.0],
+                    symmetries,
+                ),
             )
         })
         .collect();
@@ -60,13 +65,9 @@ fn main() {
             )
         })
         .collect();
-    let intrinsics = Intrinsics::from_k(&[600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
+    let intrinsics =
+        Intrinsics::from_k(&[600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0]).unwrap();
     let frames = 2_000u64;
-    let mut tf = TransformBuffer::default();
-    for k in 0..frames + 40 {
-        tf.insert("world", "camera_optical", k * PERIOD_NS, camera(k), false)
-            .unwrap();
-    }
     // Each frame's estimates, made before timing.
     let estimates: Vec<Vec<Observation>> = (0..frames + 40)
         .map(|k| {
@@ -80,7 +81,10 @@ fn main() {
                         1f64.to_radians(),
                     );
                     let rotation = if rng.random_bool(1.0 / 3.0) {
-                        axis_angle(Vector3::new(rng.random(), rng.random(), 1.0), rng.random_range(0.3..3.0))
+                        axis_angle(
+                            Vector3::new(rng.random(), rng.random(), 1.0),
+                            rng.random_range(0.3..3.0),
+                        )
                     } else {
                         t.rotation * noise
                     };
@@ -100,14 +104,22 @@ fn main() {
     let mut rows_us = Vec::new();
     for _round in 0..5 {
         let mut tracker = Tracker::new(TemporalConfig::default(), objects.clone());
+        // `/tf` as it arrives: each camera pose before its image (10 s kept).
+        let mut tf = TransformBuffer::default();
+        let heard = |tf: &mut TransformBuffer, k: u64| {
+            tf.insert("world", "camera_optical", k * PERIOD_NS, camera(k), false)
+                .unwrap();
+        };
         // Fill the windows first.
         for k in 0..20u64 {
+            heard(&mut tf, k);
             let w = tf.lookup("world", "camera_optical", k * PERIOD_NS).unwrap();
             tracker.update(k * PERIOD_NS, &w, &intrinsics, &estimates[k as usize]);
         }
         let (mut l, mut t, mut r) = (0.0, 0.0, 0.0);
         for k in 20..frames + 20 {
             let stamp = k * PERIOD_NS;
+            heard(&mut tf, k);
             let t0 = Instant::now();
             let w = tf.lookup("world", "camera_optical", stamp).unwrap();
             let t1 = Instant::now();
@@ -124,7 +136,11 @@ fn main() {
         lookup_us.push(per(l));
         track_us.push(per(t));
         rows_us.push(per(r));
-        assert_eq!(tracker.tracks_created(), OBJECTS as u64, "one track per object");
+        assert_eq!(
+            tracker.tracks_created(),
+            OBJECTS as u64,
+            "one track per object"
+        );
     }
     let (l, t, r) = (median(lookup_us), median(track_us), median(rows_us));
     let total = l + t + r;

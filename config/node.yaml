@@ -56,6 +56,16 @@ metapose:
     # transform is missing gets no message there and is counted (tf_* in /diagnostics); the
     # camera-frame outputs never wait for TF.
     target_frame: ""
+    # Track the objects in this fixed frame (e.g. world, map, odom; with a static camera its own
+    # frame), through /tf and /tf_static at each image's stamp ("" = off). A static object's
+    # pose must agree from frame to frame: each pose gets its track's consensus and, where the
+    # object's detector file has a temporal detector for tau_deg, the failure probability of
+    # single-frame plus track features (~/pose_failures says which). A frame whose transform
+    # is missing is scored without tracking and counted (tf_* in /diagnostics).
+    fixed_frame: ""
+    # With fixed_frame: ~/accepted holds back a pose unless its track accepted 3 of its last 5
+    # frames and the pose is within 10 degrees and 0.1 diameters of the track's consensus.
+    stability_gate: false
     # ~/markers (visualization_msgs/MarkerArray): per object a box of its model extent at the
     # pose, green accepted / red rejected / grey unscored, and a label "class p=0.12".
     publish_markers: true

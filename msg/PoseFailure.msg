@@ -31,3 +31,13 @@ float64 translation_threshold            # that detector's decision threshold
 bool repaired
 geometry_msgs/Pose original_pose         # PnP pose on all keypoints used, metres
 float64 original_failure_probability     # its P(rotation error > tau_deg); NaN when unscored
+# Tracking (parameter fixed_frame): the object's track of a static object in the fixed frame.
+uint32 track_id                          # 0 when the pose was not tracked
+bool consensus_valid                     # the track had a consensus of its earlier frames
+geometry_msgs/Pose consensus_pose        # that consensus in this image's camera frame, metres
+float64 consensus_rotation_deg           # rotation from pose to it, up to symmetry; NaN without one
+float64 consensus_translation_m          # translation from pose to it, metres; NaN without one
+float64 track_agreement                  # share of the track's earlier frames that agree with it
+bool temporal_detector                   # failure_probability, threshold: the temporal detector's
+float64 single_frame_failure_probability # the single-frame detector's; = failure_probability otherwise
+bool held_by_stability_gate              # accepted by the detector, held back by stability_gate

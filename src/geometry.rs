@@ -121,6 +121,29 @@ impl Symmetry {
         }
     }
 
+    /// As a BOP 4×4 row-major flattened transform (16 values, translation in mm).
+    pub fn to_bop_4x4(&self) -> [f64; 16] {
+        let (r, t) = (&self.rotation, &self.translation_mm);
+        [
+            r[(0, 0)],
+            r[(0, 1)],
+            r[(0, 2)],
+            t.x,
+            r[(1, 0)],
+            r[(1, 1)],
+            r[(1, 2)],
+            t.y,
+            r[(2, 0)],
+            r[(2, 1)],
+            r[(2, 2)],
+            t.z,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        ]
+    }
+
     /// From a BOP 4×4 row-major flattened transform (16 values, translation in mm).
     pub fn from_bop_4x4(m: &[f64; 16]) -> Self {
         Self {

@@ -30,6 +30,7 @@ use crate::frontend::frame::{
     axis_lengths_mm, push_paired, FrameWork, InputEvent, InputSync, OverlayJob, RanFrame,
 };
 use crate::frontend::target::accepted_in_target;
+use crate::frontend::tracking::TrackingStage;
 use crate::keypoints::ModelCard;
 use crate::mask::LabelImage;
 use crate::pipeline::{ObjectResult, Pipeline};
@@ -40,6 +41,7 @@ use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 use crate::ros::msgs::visualization_msgs::MarkerArray;
 use crate::sync::{FrameSync, MaskPairing, SyncConfig};
+use crate::temporal::StabilityGate;
 use crate::tf::TransformBuffer;
 
 /// Output topic names (the node's, under its namespace `/metapose`).
@@ -112,6 +114,9 @@ pub struct ReplayOptions {
     /// Also write the accepted objects in this frame, through the bag's `/tf` and `/tf_static`
     /// (as the node's `target_frame`).
     pub target_frame: Option<String>,
+    /// Track the objects in this fixed frame through the bag's `/tf` and `/tf_static`, with
+    /// the stability gate when set (as the node's `fixed_frame`, `stability_gate`).
+    pub fixed_frame: Option<(String, Option<StabilityGate>)>,
 }
 
 impl ReplayOptions {
@@ -145,6 +150,9 @@ impl ReplayOptions {
             input: config.input_settings(),
             markers: config.publish_markers,
             target_frame: config.target_frame().map(str::to_string),
+            fixed_frame: config
+                .fixed_frame()
+                .map(|f| (f.to_string(), config.stability())),
         }
     }
 }
@@ -174,6 +182,13 @@ pub struct ReplaySummary {
     /// Frames whose accepted objects could not be put in the target frame, by TF lookup
     /// failure (`tf_unknown_frame`, `tf_not_connected`, `tf_extrapolation`).
     pub tf_missing: BTreeMap<String, u64>,
+    /// Frames scored without tracking because the fixed frame ← image frame transform was
+    /// missing at their stamp, by TF lookup failure (with `fixed_frame`).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub tracking_tf_missing: BTreeMap<String, u64>,
+    /// Tracks created in the fixed frame (with `fixed_frame`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracks: Option<u64>,
     /// Where and why reading stopped early, when the bag is damaged.
     pub damage: Option<String>,
     /// Wall time of the whole replay (bag open to results bag closed; the model was loaded
@@ -520,10 +535,12 @@ pub fn replay(
     let mut truths: BTreeMap<u64, GroundTruthArray> = BTreeMap::new();
     let mut pending: BTreeMap<u64, Vec<(Sighting, InputDetection, ObjectResult)>> = BTreeMap::new();
     let mut tf_skipped = BTreeMap::new();
-    let transforms = options
-        .target_frame
+    let transforms = (options.target_frame.is_some() || options.fixed_frame.is_some())
+        .then(|| read_transforms(input, &options.topics, &mut tf_skipped));
+    let mut tracking = options
+        .fixed_frame
         .as_ref()
-        .map(|_| read_transforms(input, &options.topics, &mut tf_skipped));
+        .map(|(frame, gate)| TrackingStage::new(frame, pipeline, *gate));
     let written = std::thread::scope(|s| -> Result<(), ReplayError> {
         let topics = options.topics.clone();
         let reading = (options.sync, options.masks, options.input.clone());
@@ -571,6 +588,11 @@ pub fn replay(
                     stamp_ns: stamp,
                     source: f.source,
                 })?;
+                if let (Some(stage), Some(tf)) = (tracking.as_mut(), &transforms) {
+                    if let Err(e) = stage.apply(&mut ran, tf, pipeline.config().tau_deg) {
+                        bump(&mut result.summary.tracking_tf_missing, e.reason());
+                    }
+                }
                 let k = match &ran.scene {
                     Some((_, camera)) => {
                         result.summary.frames += 1;
@@ -660,6 +682,7 @@ pub fn replay(
         Ok(())
     });
     written?;
+    result.summary.tracks = tracking.map(|t| t.tracks_created());
     result.summary.wall_s = start.elapsed().as_secs_f64();
     result.summary.cpu_s = cpu_start
         .zip(crate::process_stats::cpu_seconds())

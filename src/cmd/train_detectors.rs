@@ -1,15 +1,22 @@
 //! `metapose train-detectors`: trains the Meta Pose failure detector of every object at every τ
 //! on the records of an evaluation (`records.jsonl` of `metapose eval`) and writes
 //! `<out>/<object>.yaml`, the files the node and the replay load; with `--models-info`, also
-//! each object's translation detector.
+//! each object's translation detector, and its tracking geometry with `metapose-temporal`
+//! detectors when the records carry temporal features (for `fixed_frame`).
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use metapose::bop::read_models_info;
-use metapose::detector::{Detector, DetectorFile, TrainingInfo, TranslationDetector};
+use metapose::bop::{read_models_info, ModelInfo};
+use metapose::detector::{
+    Detector, DetectorFile, TemporalDetectors, TrainingInfo, TranslationDetector,
+};
 use metapose::eval::records::{read_records, Record};
 use metapose::eval::report::Method;
+use metapose::eval::temporal::objects_from_models_info;
+use metapose::geometry::Symmetry;
+use metapose::keypoints::card::CardObject;
 use metapose::keypoints::ModelCard;
 use nalgebra::Vector3;
 
@@ -88,37 +95,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let held_out = labelled_rows(&calibration, obj.id, method, &model, args.symmetry_aware);
         let mut file = DetectorFile {
             object: obj.name.clone(),
-            detectors: Vec::new(),
+            detectors: per_tau(&args, obj, method, &rows, &held_out),
             translation: None,
+            temporal: None,
         };
-        for &tau in &args.tau {
-            let x: Vec<Vec<f64>> = rows.iter().map(|(f, _)| f.clone()).collect();
-            let y: Vec<bool> = rows.iter().map(|(_, e)| *e > tau).collect();
-            let info = TrainingInfo {
-                dataset: args.records.display().to_string(),
-                split: if args.symmetry_aware {
-                    "all records, symmetry-aware labels"
-                } else {
-                    "all records"
-                }
-                .into(),
-                samples: y.len(),
-                failures: y.iter().filter(|&&l| l).count(),
-            };
-            match Detector::train(&obj.name, tau, method.columns(model.len()), &x, &y, info) {
-                Ok(mut d) => {
-                    if let Some(path) = &args.calibration {
-                        let x: Vec<Vec<f64>> = held_out.iter().map(|(f, _)| f.clone()).collect();
-                        let y: Vec<bool> = held_out.iter().map(|(_, e)| *e > tau).collect();
-                        d.calibrate(&path.display().to_string(), &x, &y);
-                    }
-                    file.detectors.push(d)
-                }
-                Err(e) => {
-                    tracing::warn!(object = obj.name, tau, error = %e, "detector not trained")
-                }
-            }
-        }
         if let Some(infos) = &infos {
             match infos.get(&obj.id) {
                 Some(info) => {
@@ -130,6 +110,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     "not in models_info: no translation detector"
                 ),
             }
+        }
+        if let (Some(info), Method::MetaPose) =
+            (infos.as_ref().and_then(|i| i.get(&obj.id)), method)
+        {
+            file.temporal = Some(temporal_detectors(&args, &records, &calibration, obj, info));
         }
         let path = args.out.join(format!("{}.yaml", obj.name));
         file.save(&path)?;
@@ -189,6 +174,88 @@ fn translation_detector(
         diameter_mm,
         detector,
     })
+}
+
+/// One detector of `method` per τ of `args` on `rows` (feature row, rotation error), calibrated
+/// on `held_out` when `--calibration` is given; a τ that cannot be trained is logged.
+fn per_tau(
+    args: &Args,
+    obj: &CardObject,
+    method: Method,
+    rows: &[(Vec<f64>, f64)],
+    held_out: &[(Vec<f64>, f64)],
+) -> Vec<Detector> {
+    let mut out = Vec::new();
+    for &tau in &args.tau {
+        let x: Vec<Vec<f64>> = rows.iter().map(|(f, _)| f.clone()).collect();
+        let y: Vec<bool> = rows.iter().map(|(_, e)| *e > tau).collect();
+        let info = TrainingInfo {
+            dataset: args.records.display().to_string(),
+            split: if args.symmetry_aware {
+                "all records, symmetry-aware labels"
+            } else {
+                "all records"
+            }
+            .into(),
+            samples: y.len(),
+            failures: y.iter().filter(|&&l| l).count(),
+        };
+        let columns = method.columns(obj.keypoints().len());
+        match Detector::train(&obj.name, tau, columns, &x, &y, info) {
+            Ok(mut d) => {
+                if let Some(path) = &args.calibration {
+                    let x: Vec<Vec<f64>> = held_out.iter().map(|(f, _)| f.clone()).collect();
+                    let y: Vec<bool> = held_out.iter().map(|(_, e)| *e > tau).collect();
+                    d.calibrate(&path.display().to_string(), &x, &y);
+                }
+                out.push(d)
+            }
+            Err(e) => {
+                tracing::warn!(object = obj.name, method = method.name(), tau, error = %e, "detector not trained")
+            }
+        }
+    }
+    out
+}
+
+/// The object's tracking geometry (from `models_info.json`) and its `metapose-temporal`
+/// detectors, trained on the records' temporal features (none, logged, when the records have
+/// none: their split had no camera poses or `eval --no-temporal` made them).
+fn temporal_detectors(
+    args: &Args,
+    records: &[Record],
+    calibration: &[Record],
+    obj: &CardObject,
+    info: &ModelInfo,
+) -> TemporalDetectors {
+    let model = obj.keypoints();
+    let method = Method::MetaPoseTemporal;
+    let rows = labelled_rows(records, obj.id, method, &model, args.symmetry_aware);
+    let held_out = labelled_rows(calibration, obj.id, method, &model, args.symmetry_aware);
+    if rows.is_empty() {
+        tracing::warn!(
+            object = obj.name,
+            "records without temporal features: tracking geometry only"
+        );
+    }
+    let geometry = objects_from_models_info(&BTreeMap::from([(obj.id, info.clone())]))
+        .remove(&obj.id)
+        .expect("the object just given");
+    TemporalDetectors {
+        diameter_mm: info.diameter,
+        bbox_min_mm: [info.min_x, info.min_y, info.min_z],
+        bbox_size_mm: [info.size_x, info.size_y, info.size_z],
+        symmetries: geometry
+            .symmetries
+            .iter()
+            .map(Symmetry::to_bop_4x4)
+            .collect(),
+        detectors: if rows.is_empty() {
+            Vec::new()
+        } else {
+            per_tau(args, obj, method, &rows, &held_out)
+        },
+    }
 }
 
 /// The feature rows of one object's posed records, with the rotation error each is labelled

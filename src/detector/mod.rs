@@ -362,6 +362,46 @@ pub struct TranslationDetector {
     pub detector: Detector,
 }
 
+/// What tracking in a fixed frame needs of one object (`fixed_frame`), and its temporal
+/// detectors: logistic regression on the render-free features followed by
+/// [`crate::temporal::TemporalFeatures::row`] (method `metapose-temporal`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TemporalDetectors {
+    /// The object's diameter, mm.
+    pub diameter_mm: f64,
+    /// Its bounding box's lowest corner, model frame, mm.
+    pub bbox_min_mm: [f64; 3],
+    /// Its bounding box's size, mm.
+    pub bbox_size_mm: [f64; 3],
+    /// Its symmetries as BOP 4×4 row-major transforms (translation mm), the identity excluded,
+    /// continuous ones sampled.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub symmetries: Vec<[f64; 16]>,
+    /// One detector per τ (none when the training split had no camera poses).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub detectors: Vec<Detector>,
+}
+
+impl TemporalDetectors {
+    /// The tracker's view of the object.
+    pub fn geometry(&self) -> crate::temporal::ObjectGeometry {
+        crate::temporal::ObjectGeometry::new(
+            self.diameter_mm,
+            self.bbox_min_mm,
+            self.bbox_size_mm,
+            self.symmetries
+                .iter()
+                .map(crate::geometry::Symmetry::from_bop_4x4)
+                .collect(),
+        )
+    }
+
+    /// The temporal detector for τ (exact match, degrees), if any.
+    pub fn for_tau(&self, tau_deg: f64) -> Option<&Detector> {
+        self.detectors.iter().find(|d| d.tau_deg == tau_deg)
+    }
+}
+
 /// The detectors of one object, one per τ and an optional translation detector: the content
 /// of `config/detectors/<object>.yaml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -373,6 +413,10 @@ pub struct DetectorFile {
     /// The translation detector, when trained (`train-detectors --models-info`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub translation: Option<TranslationDetector>,
+    /// Tracking geometry and temporal detectors, when trained (`train-detectors --models-info`
+    /// on records with temporal features).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub temporal: Option<TemporalDetectors>,
 }
 
 impl DetectorFile {
@@ -405,7 +449,8 @@ impl DetectorFile {
             message: e.to_string(),
         })?;
         let translation = file.translation.as_ref().map(|t| &t.detector);
-        for d in file.detectors.iter().chain(translation) {
+        let temporal = file.temporal.iter().flat_map(|t| &t.detectors);
+        for d in file.detectors.iter().chain(translation).chain(temporal) {
             let k = d.feature_names.len();
             if d.mean.len() != k || d.scale.len() != k || d.weights.len() != k {
                 return Err(DetectorError::Format {
@@ -479,6 +524,7 @@ mod tests {
             object: "cat".into(),
             detectors: vec![d.clone()],
             translation: None,
+            temporal: None,
         };
         file.save(&path).unwrap();
         let back = DetectorFile::load(&path).unwrap();
@@ -497,6 +543,29 @@ mod tests {
         });
         file.save(&path).unwrap();
         assert_eq!(DetectorFile::load(&path).unwrap(), file);
+        // Tracking geometry and a temporal detector round-trip; the symmetry comes back as the
+        // tracker's.
+        let half_turn = crate::geometry::Symmetry {
+            rotation: crate::geometry::axis_angle(nalgebra::Vector3::z(), std::f64::consts::PI),
+            translation_mm: nalgebra::Vector3::new(0.0, 0.0, 4.0),
+        };
+        file.temporal = Some(TemporalDetectors {
+            diameter_mm: 120.0,
+            bbox_min_mm: [-10.0, -20.0, -30.0],
+            bbox_size_mm: [20.0, 40.0, 60.0],
+            symmetries: vec![half_turn.to_bop_4x4()],
+            detectors: vec![d.clone()],
+        });
+        file.save(&path).unwrap();
+        let with_temporal = DetectorFile::load(&path).unwrap();
+        assert_eq!(with_temporal, file);
+        let t = with_temporal.temporal.unwrap();
+        assert_eq!(t.geometry().symmetries, vec![half_turn]);
+        assert_eq!(
+            t.geometry().corners_mm[7],
+            nalgebra::Vector3::new(10.0, 20.0, 30.0)
+        );
+        assert!(t.for_tau(5.0).is_some() && t.for_tau(10.0).is_none());
         assert_eq!(
             back.for_tau(5.0, &path)
                 .unwrap()

@@ -12,13 +12,13 @@ use super::protocol::{assign_folds, reverse_kfold, ObjectSamples, ResultRow};
 use super::records::Record;
 use super::repair::{assess as assess_repair, RepairRow, RepairSettings};
 use super::risk_gate::{assess, RiskGateRow, RISK_TARGETS};
-use super::translation::{TranslationLabels, TranslationTruth};
-use crate::conformal::PoseSpread;
-use crate::detector::Regularisation;
 use super::temporal::{
     assess as assess_gates, consensus_failure_rates, verdicts, ConsensusRate, TemporalBlock,
     Tracking,
 };
+use super::translation::{TranslationLabels, TranslationTruth};
+use crate::conformal::PoseSpread;
+use crate::detector::Regularisation;
 use crate::features::{
     feature_names, full_feature_names, max_uncertainty, TRANSLATION_FEATURE_NAMES,
 };
@@ -699,7 +699,10 @@ fn temporal_markdown(t: &TemporalBlock) -> String {
         "{} images tracked in the world frame ({} without a camera pose), {} tracks; {} detections had a consensus of their track's earlier frames.\n",
         t.frames, t.tf_missing, t.tracks, t.consensus_detections
     );
-    let _ = writeln!(md, "| τ | failure rate, consensus pose | failure rate, single frame |");
+    let _ = writeln!(
+        md,
+        "| τ | failure rate, consensus pose | failure rate, single frame |"
+    );
     let _ = writeln!(md, "|---|---|---|");
     for c in &t.consensus_rates {
         let _ = writeln!(
@@ -722,7 +725,11 @@ fn temporal_markdown(t: &TemporalBlock) -> String {
     );
     let _ = writeln!(md, "|---|---|---|---|---|");
     for row in t.gates.iter().filter(|r| r.object == "all") {
-        let gates = [("metapose", Some(row.single)), ("stability", Some(row.stability)), ("metapose-temporal", row.temporal)];
+        let gates = [
+            ("metapose", Some(row.single)),
+            ("stability", Some(row.stability)),
+            ("metapose-temporal", row.temporal),
+        ];
         for (name, b) in gates {
             let Some(b) = b else { continue };
             let _ = writeln!(
@@ -760,7 +767,11 @@ fn temporal_markdown(t: &TemporalBlock) -> String {
         );
         let _ = writeln!(md, "|---|---|---|---|");
         for s in &t.symmetric {
-            let _ = writeln!(md, "| {} | {} | {} | {} |", s.object, s.pairs, s.flips, s.flips_canonical);
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} |",
+                s.object, s.pairs, s.flips, s.flips_canonical
+            );
         }
     }
     md.push('\n');

@@ -266,7 +266,9 @@ pub fn verdicts(
     for (object, folds) in &outcome.predictions {
         for (fold, fp) in folds.iter().enumerate() {
             for (&j, &failed) in fp.index.iter().zip(&fp.verdict) {
-                out.entry(fold).or_default().insert(owner[object][j], !failed);
+                out.entry(fold)
+                    .or_default()
+                    .insert(owner[object][j], !failed);
             }
         }
     }
@@ -401,7 +403,13 @@ pub fn consensus_failure_rates(records: &[Record], tau_deg: f64) -> (f64, f64, u
             s += usize::from(e > tau_deg);
         }
     }
-    let rate = |k: usize| if n == 0 { f64::NAN } else { k as f64 / n as f64 };
+    let rate = |k: usize| {
+        if n == 0 {
+            f64::NAN
+        } else {
+            k as f64 / n as f64
+        }
+    };
     (rate(c), rate(s), n)
 }
 

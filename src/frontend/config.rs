@@ -130,6 +130,14 @@ pub struct FrontendConfig {
     /// Also publish the accepted objects in this frame through TF (`target_frame`, e.g.
     /// `base_link`; "" = off): `~/accepted_in_target`.
     pub target_frame: String,
+    /// Track the objects in this fixed frame through TF (`fixed_frame`, e.g. `world` or
+    /// `odom`; with a static camera, the camera's own frame; "" = off): temporal features,
+    /// the temporal detector, the consensus pose in `~/pose_failures`.
+    pub fixed_frame: String,
+    /// With `fixed_frame`: hold back an accepted pose unless its track accepted 3 of its last
+    /// 5 frames and the pose is within 10° and 0.1 diameters of the track's consensus
+    /// (`stability_gate`).
+    pub stability_gate: bool,
     /// Publish `~/markers`: a box and a label per posed object, coloured by verdict
     /// (`publish_markers`).
     pub publish_markers: bool,
@@ -187,6 +195,8 @@ impl Default for FrontendConfig {
             publish_tf: true,
             tf_prefix: "metapose_".into(),
             target_frame: String::new(),
+            fixed_frame: String::new(),
+            stability_gate: false,
             publish_markers: true,
             class_map: BTreeMap::new(),
             classes: Vec::new(),
@@ -312,6 +322,10 @@ impl FrontendConfig {
             "target_frame" => {
                 self.target_frame = text(name, v)?.trim_start_matches('/').into();
             }
+            "fixed_frame" => {
+                self.fixed_frame = text(name, v)?.trim_start_matches('/').into();
+            }
+            "stability_gate" => self.stability_gate = boolean(name, v)?,
             "publish_markers" => self.publish_markers = boolean(name, v)?,
             "classes" => {
                 let list = v.as_sequence().ok_or_else(|| {
@@ -415,6 +429,23 @@ impl FrontendConfig {
     /// The frame `~/accepted_in_target` is in, when `target_frame` is set.
     pub fn target_frame(&self) -> Option<&str> {
         (!self.target_frame.is_empty()).then_some(self.target_frame.as_str())
+    }
+
+    /// The frame objects are tracked in, when `fixed_frame` is set.
+    pub fn fixed_frame(&self) -> Option<&str> {
+        (!self.fixed_frame.is_empty()).then_some(self.fixed_frame.as_str())
+    }
+
+    /// The stability gate, when `stability_gate` is on.
+    pub fn stability(&self) -> Option<crate::temporal::StabilityGate> {
+        self.stability_gate
+            .then(crate::temporal::StabilityGate::default)
+    }
+
+    /// The tracking step, when `fixed_frame` is set (the pipeline's detectors loaded).
+    pub fn tracking(&self, pipeline: &Pipeline) -> Option<super::tracking::TrackingStage> {
+        self.fixed_frame()
+            .map(|f| super::tracking::TrackingStage::new(f, pipeline, self.stability()))
     }
 
     /// How camera inputs are read.

@@ -369,6 +369,12 @@ pub fn frame_outputs(
         let bbox = BoundingBox2D::from_xywh(input.detection.bbox_px);
         let reason = r.status.reason().unwrap_or_default();
         let p = r.p_fail.unwrap_or(f64::NAN);
+        let consensus = r
+            .temporal
+            .as_ref()
+            .and_then(|t| t.consensus_camera.as_ref())
+            .map(geometry_msgs::Pose::from_pose_mm);
+        let single = r.temporal.as_ref().and_then(|t| t.single_p_fail);
         out.failures.objects.push(PoseFailure {
             id: input.id.clone(),
             class_id: name.clone(),
@@ -391,6 +397,24 @@ pub fn frame_outputs(
                 geometry_msgs::Pose::from_pose_mm(&x.original_pose)
             }),
             original_failure_probability: r.repair.as_ref().map_or(p, |x| x.original_p_fail),
+            track_id: r
+                .temporal
+                .as_ref()
+                .map_or(0, |t| t.features.track_id as u32),
+            consensus_valid: consensus.is_some(),
+            consensus_pose: consensus.unwrap_or_default(),
+            consensus_rotation_deg: r
+                .temporal
+                .as_ref()
+                .map_or(f64::NAN, |t| t.features.consensus_deg),
+            consensus_translation_m: r
+                .temporal
+                .as_ref()
+                .map_or(f64::NAN, |t| t.features.consensus_mm * 1e-3),
+            track_agreement: r.temporal.as_ref().map_or(0.0, |t| t.features.agreement),
+            temporal_detector: single.is_some(),
+            single_frame_failure_probability: single.unwrap_or(p),
+            held_by_stability_gate: r.temporal.as_ref().is_some_and(|t| t.held),
         });
         let det3 = Detection3D {
             header: header.clone(),

@@ -212,8 +212,14 @@ pub fn record_for(
         p_fail: BTreeMap::new(),
         conformal: None,
         render: r.render.clone(),
-        temporal: None,
-        consensus_err_deg: None,
+        temporal: r.temporal.as_ref().map(|t| t.features),
+        consensus_err_deg: r.temporal.as_ref().and_then(|t| {
+            let c = t.consensus_camera?;
+            Some(crate::geometry::rotation_error_deg(
+                &c.rotation,
+                &gt.pose.rotation,
+            ))
+        }),
         timing_us: [
             ("keypoints_per_crop", r.timings.keypoints_us),
             ("pnp", r.timings.pnp_us),

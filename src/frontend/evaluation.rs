@@ -16,15 +16,15 @@ use crate::eval::conformal::{annotate, calibrate, CropScale};
 use crate::eval::folder::{model_keypoints, write_report_folder, FolderError, ReportExtras};
 use crate::eval::records::{merge_records, Record, RecordsError};
 use crate::eval::repair::RepairSettings;
-use crate::eval::report::{ProtocolSettings, Report};
 use crate::eval::report::TemporalAssessment;
+use crate::eval::report::{ProtocolSettings, Report};
 use crate::eval::runtime::runtime_table;
 use crate::eval::temporal::{self, objects_from_models_info, Tracking, CONFIDENT_TRACK};
-use crate::temporal::{StabilityGate, TemporalConfig};
 use crate::eval::translation::TranslationTruth;
 use crate::keypoints::{ModelCard, NetworkError};
 use crate::mesh::Mesh;
 use crate::pipeline::{Pipeline, PnpWeights};
+use crate::temporal::{StabilityGate, TemporalConfig};
 
 /// What to evaluate and how (the pipeline's own settings are the pipeline's).
 #[derive(Debug, Clone)]
@@ -163,9 +163,20 @@ fn track_split(
     }
     let info = read_models_info(&config.dataset.join("models").join("models_info.json"))?;
     let objects = objects_from_models_info(&info);
-    let names = card.objects.iter().map(|o| (o.id, o.name.clone())).collect();
+    let names = card
+        .objects
+        .iter()
+        .map(|o| (o.id, o.name.clone()))
+        .collect();
     let tracker = TemporalConfig::default();
-    let tracking = temporal::annotate(records, &world_to_camera, &objects, &names, tracker, FRAME_PERIOD_NS);
+    let tracking = temporal::annotate(
+        records,
+        &world_to_camera,
+        &objects,
+        &names,
+        tracker,
+        FRAME_PERIOD_NS,
+    );
     tracing::info!(
         frames = tracking.frames,
         tracks = tracking.tracks,

@@ -9,6 +9,7 @@
 //! - [`cooldown`]: per-object cooldown of re-estimation requests,
 //! - [`markers`]: `~/markers` for RViz and Foxglove,
 //! - [`target`]: the accepted objects in `target_frame` through TF,
+//! - [`tracking`]: tracks in `fixed_frame` through TF, temporal detector, stability gate,
 //! - [`dataset`]: the pipeline over a BOP split, one evaluation record per ground-truth object,
 //! - [`evaluation`]: `metapose eval` (records cached, conformal calibration, protocol, report).
 
@@ -25,3 +26,5 @@ pub mod evaluation;
 pub mod frame;
 pub mod markers;
 pub mod target;
+#[cfg(feature = "onnx")]
+pub mod tracking;

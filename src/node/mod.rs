@@ -22,7 +22,7 @@ pub mod stats;
 mod worker;
 
 use std::collections::BTreeMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime};
 
 use futures::stream::{select_all, StreamExt};
@@ -41,7 +41,7 @@ use intake::{Input, InputStream, Intake};
 use live_params::{Change, LiveRules};
 use mailbox::Mailbox;
 use params::{ImageTransport, NodeParams, RosArgs};
-use publish::{Outputs, Publishing, TargetOutput};
+use publish::{Outputs, Publishing, SharedTf, TargetOutput};
 use stats::{percentiles, Stats};
 use worker::{spawn_worker, Done};
 
@@ -250,12 +250,15 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     let info_sub =
         dds::subscription::<CameraInfo>(&mut node, &setup.topic("camera_info"), info_qos)?;
     // TF's listener QoS: /tf reliable, volatile, keep last 100; /tf_static transient local.
-    let tf_subs = match p.frontend.target_frame() {
-        Some(_) => Some((
+    let looks_up = p.frontend.target_frame().is_some() || p.frontend.fixed_frame().is_some();
+    let shared_tf: Option<SharedTf> =
+        looks_up.then(|| Arc::new(Mutex::new(TransformBuffer::default())));
+    let tf_subs = match looks_up {
+        true => Some((
             dds::subscription::<TFMessage>(&mut node, "/tf", dds::reliable_qos(100))?,
             dds::subscription::<TFMessage>(&mut node, "/tf_static", dds::latched_qos(100))?,
         )),
-        None => None,
+        false => None,
     };
     let det_sub = dds::subscription::<Detection2DArray>(
         &mut node,
@@ -312,7 +315,6 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         target: match p.frontend.target_frame() {
             Some(frame) => Some(TargetOutput {
                 frame: frame.to_string(),
-                tf: TransformBuffer::default(),
                 publisher: dds::publisher(
                     &mut node,
                     &setup.topic("~/accepted_in_target"),
@@ -370,12 +372,14 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     let mailbox = Arc::new(Mailbox::new(256));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::channel::<Done>(16);
     let f = &p.frontend;
+    let tracking = f.tracking(&pipeline).zip(shared_tf.clone());
     let worker = spawn_worker(
         pipeline,
         mailbox.clone(),
         done_tx,
         (f.output_settings(), live_changes.clone()),
         p.overlay,
+        tracking,
     );
     let mut sync = f.sync_config();
     if p.camera_info_transient_local {
@@ -412,6 +416,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
         cooldown: Cooldown::new(f.reestimate_cooldown_s),
         latencies: Vec::new(),
         network: Vec::new(),
+        tf: shared_tf,
     };
     loop {
         tokio::select! {

@@ -13,6 +13,8 @@ use crate::ros::msgs::sensor_msgs::CompressedImage;
 use crate::ros::msgs::tf2_msgs::TFMessage;
 use crate::ros::msgs::vision_msgs::Detection3DArray;
 use crate::ros::msgs::visualization_msgs::MarkerArray;
+use std::sync::{Arc, Mutex};
+
 use crate::tf::TransformBuffer;
 
 /// Per-detection statuses that mean bad input (counted as problems, not only as statuses).
@@ -33,13 +35,16 @@ pub(super) struct Outputs {
     pub(super) target: Option<TargetOutput>,
 }
 
-/// The accepted objects in `target_frame`: the transforms heard on `/tf` and `/tf_static`, and
-/// the publisher of `~/accepted_in_target`.
+/// The accepted objects in `target_frame`: the frame and the publisher of
+/// `~/accepted_in_target` (the transforms are [`Publishing::tf`]).
 pub(super) struct TargetOutput {
     pub(super) frame: String,
-    pub(super) tf: TransformBuffer,
     pub(super) publisher: Publisher<Detection3DArray>,
 }
+
+/// The transforms heard on `/tf` and `/tf_static` (with `target_frame` or `fixed_frame`),
+/// shared by the output side and the worker's tracking.
+pub(super) type SharedTf = Arc<Mutex<TransformBuffer>>;
 
 /// The output side: publishers, the re-estimation cooldown and the run's latency samples.
 pub(super) struct Publishing {
@@ -47,17 +52,21 @@ pub(super) struct Publishing {
     pub(super) cooldown: Cooldown,
     pub(super) latencies: Vec<f64>,
     pub(super) network: Vec<f64>,
+    /// The transform buffer, when anything looks transforms up.
+    pub(super) tf: Option<SharedTf>,
 }
 
 impl Publishing {
-    /// Stores the transforms of a `/tf` or `/tf_static` message (with `target_frame`); a
-    /// transform that is not rigid or names bad frames is counted as `bad_transform`.
+    /// Stores the transforms of a `/tf` or `/tf_static` message (with `target_frame` or
+    /// `fixed_frame`); a transform that is not rigid or names bad frames is counted as
+    /// `bad_transform`.
     pub(super) fn on_tf(&mut self, msg: &TFMessage, is_static: bool, stats: &mut Stats) {
-        let Some(target) = self.out.target.as_mut() else {
+        let Some(tf) = self.tf.as_ref() else {
             return;
         };
         stats.received(if is_static { "tf_static" } else { "tf" });
-        for e in target.tf.insert_message(msg, is_static) {
+        let errors = tf.lock().expect("tf lock").insert_message(msg, is_static);
+        for e in errors {
             stats.problem("bad_transform", &e.to_string());
         }
     }
@@ -77,8 +86,12 @@ impl Publishing {
                 statuses,
                 received,
                 network_ms,
+                tracking_missing,
             } => {
                 let outputs = *outputs;
+                if let Some(why) = tracking_missing {
+                    stats.problem(why.0, &format!("fixed_frame: {}", why.1));
+                }
                 if let Some(tf) = self
                     .out
                     .tf
@@ -94,8 +107,13 @@ impl Publishing {
                         stats.problem("publish_failed", &format!("markers: {e:?}"));
                     }
                 }
-                if let Some(t) = self.out.target.as_ref() {
-                    match accepted_in_target(&outputs.accepted, &t.frame, &t.tf) {
+                if let (Some(t), Some(tf)) = (self.out.target.as_ref(), self.tf.as_ref()) {
+                    let found = accepted_in_target(
+                        &outputs.accepted,
+                        &t.frame,
+                        &tf.lock().expect("tf lock"),
+                    );
+                    match found {
                         Ok(msg) => {
                             if let Err(e) = t.publisher.publish(msg) {
                                 stats.problem(

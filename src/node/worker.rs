@@ -7,8 +7,10 @@ use std::time::Instant;
 use super::intake::Job;
 use super::live_params::Change;
 use super::mailbox::{Mailbox, Next};
+use super::publish::SharedTf;
 use crate::frontend::convert::{frame_outputs, FrameOutputs, OutputSettings};
 use crate::frontend::frame::{axis_lengths_mm, OverlayJob};
+use crate::frontend::tracking::TrackingStage;
 use crate::pipeline::Pipeline;
 use crate::ros::msgs::sensor_msgs::CompressedImage;
 
@@ -20,6 +22,8 @@ pub(super) enum Done {
         received: Option<Instant>,
         /// Time in the keypoint network (crop + inference + decode), ms; `None` when unscored.
         network_ms: Option<f64>,
+        /// Why the frame was not tracked (`fixed_frame`): the TF lookup's reason and message.
+        tracking_missing: Option<(&'static str, String)>,
     },
     Overlay(CompressedImage),
 }
@@ -30,6 +34,7 @@ pub(super) fn spawn_worker(
     done: tokio::sync::mpsc::Sender<Done>,
     (mut settings, changes): (OutputSettings, Arc<Mutex<Vec<Change>>>),
     overlay: bool,
+    mut tracking: Option<(TrackingStage, SharedTf)>,
 ) -> std::thread::JoinHandle<()> {
     std::thread::Builder::new()
         .name("metapose-worker".into())
@@ -58,6 +63,13 @@ pub(super) fn spawn_worker(
                     failure.into_unscorable().run(&mut pipeline)
                 });
                 let Ok(mut ran) = ran else { continue };
+                let tracking_missing = tracking.as_mut().and_then(|(stage, tf)| {
+                    let tf = tf.lock().expect("tf lock");
+                    let e = stage
+                        .apply(&mut ran, &tf, pipeline.config().tau_deg)
+                        .err()?;
+                    Some((e.reason(), e.to_string()))
+                });
                 let network_ms = ran.scene.is_some().then(|| ran.network_us() * 1e-3);
                 let latency_ms = job
                     .received
@@ -82,6 +94,7 @@ pub(super) fn spawn_worker(
                     statuses,
                     received: job.received,
                     network_ms,
+                    tracking_missing,
                 });
                 if sent.is_err() {
                     break;

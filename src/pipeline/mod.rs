@@ -22,7 +22,7 @@ use crate::keypoints::{CropRequest, CropWindow, KeypointModel, NetworkError, Rgb
 use crate::mask::LabelImage;
 use crate::pnp::{solve_ransac, PnpParams, PnpProblem};
 use crate::repair::RepairMode;
-pub use result::{ObjectResult, Repaired, Timings, TranslationScore};
+pub use result::{ObjectResult, Repaired, TemporalOutcome, Timings, TranslationScore};
 pub use status::{FeatureFailure, InputReason, Status};
 
 /// A 2D detection box entering the pipeline.
@@ -333,6 +333,11 @@ impl Pipeline {
         taus
     }
 
+    /// The loaded detector files by model-card object name.
+    pub fn detector_files(&self) -> impl Iterator<Item = (&String, &DetectorFile)> {
+        self.detectors.iter()
+    }
+
     /// The objects with loaded detectors, by model-card name.
     pub fn detector_objects(&self) -> Vec<String> {
         let mut names: Vec<String> = self.detectors.keys().cloned().collect();
@@ -499,6 +504,7 @@ impl Pipeline {
             r.status = Status::FeatureFailed(e.into());
             return;
         }
+        r.features.clone_from(&self.features);
         #[cfg(feature = "render")]
         if let (Some(checker), Some(grid)) = (self.full.as_mut(), pred.mask.as_deref()) {
             use crate::render_check::Observed;
@@ -600,6 +606,12 @@ impl Pipeline {
                 });
                 r.pose = Some(h.pose);
                 r.p_fail = Some(p_h);
+                if let Ok(row) = render_free(&FeatureInput {
+                    pose: &h.pose,
+                    ..features_input
+                }) {
+                    r.features = row;
+                }
                 rotation_failed = false;
             }
             r.timings.repair_us = t4.elapsed().as_secs_f64() * 1e6;

@@ -64,6 +64,25 @@ pub struct ObjectResult {
     pub timings: Timings,
     /// Render and mask consistency, when the pipeline runs Meta Pose-Full and the pose exists.
     pub render: Option<RenderCheck>,
+    /// The render-free feature row of `pose` (what the temporal detector extends); empty when
+    /// the features were not computed.
+    pub features: Vec<f64>,
+    /// Tracking in the fixed frame (`fixed_frame`), when the frame was tracked.
+    pub temporal: Option<TemporalOutcome>,
+}
+
+/// What tracking in the fixed frame found for one result and did to its verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TemporalOutcome {
+    /// The features against the track's earlier frames.
+    pub features: crate::temporal::TemporalFeatures,
+    /// The track's consensus in this image's camera frame (model → camera, mm), when any.
+    pub consensus_camera: Option<Pose>,
+    /// The single-frame failure probability, when the temporal detector replaced it in
+    /// [`ObjectResult::p_fail`] (and its t* [`ObjectResult::threshold`]).
+    pub single_p_fail: Option<f64>,
+    /// The stability gate rejected a pose the detector accepted.
+    pub held: bool,
 }
 
 impl ObjectResult {
@@ -91,6 +110,8 @@ impl ObjectResult {
             status,
             timings: Timings::default(),
             render: None,
+            features: Vec::new(),
+            temporal: None,
         }
     }
 }

@@ -222,6 +222,7 @@ fn hand_detector() -> DetectorFile {
             calibration: None,
         }],
         translation: None,
+        temporal: None,
     }
 }
 

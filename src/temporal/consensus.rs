@@ -23,7 +23,11 @@ pub struct Consensus {
 
 /// `pose` re-expressed by the symmetry `S` of `symmetries` (the identity included or not)
 /// whose `pose ∘ S` is nearest `reference` in rotation; returns it and that angle, degrees.
-pub fn nearest_equivalent(pose: &Pose, reference: &Matrix3<f64>, symmetries: &[Symmetry]) -> (Pose, f64) {
+pub fn nearest_equivalent(
+    pose: &Pose,
+    reference: &Matrix3<f64>,
+    symmetries: &[Symmetry],
+) -> (Pose, f64) {
     let mut best = (*pose, rotation_error_deg(&pose.rotation, reference));
     for s in symmetries {
         let r = pose.rotation * s.rotation;
@@ -41,7 +45,12 @@ pub fn nearest_equivalent(pose: &Pose, reference: &Matrix3<f64>, symmetries: &[S
 /// The rotation vector (axis · angle, rad) of a rotation matrix, accurate near the identity
 /// (the angle from atan2, as [`rotation_error_deg`]).
 fn log_map(m: &Matrix3<f64>) -> Vector3<f64> {
-    let v = 0.5 * Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+    let v = 0.5
+        * Vector3::new(
+            m[(2, 1)] - m[(1, 2)],
+            m[(0, 2)] - m[(2, 0)],
+            m[(1, 0)] - m[(0, 1)],
+        );
     let s = v.norm();
     let angle = s.atan2(0.5 * (m.trace() - 1.0));
     if angle < std::f64::consts::PI - 1e-6 {
@@ -65,24 +74,24 @@ fn l1_cost(r: &Matrix3<f64>, rotations: &[Matrix3<f64>]) -> f64 {
 /// Geodesic L1 median of rotations (Weiszfeld's iteration in the tangent space at the current
 /// estimate, as Hartley et al., "Rotation averaging", IJCV 2013), started at `start`; at most
 /// `iterations` steps, stopping when a step is below 1e-12 rad. An L1 median often lies on a
-/// sample, where Weiszfeld only creeps: the sample with a lower cost than the iterate wins.
-pub fn geodesic_median(rotations: &[Matrix3<f64>], start: &Matrix3<f64>, iterations: usize) -> Matrix3<f64> {
+/// sample, where Weiszfeld only creeps: a sample with a clearly lower cost than the iterate
+/// wins. With an even count the minimisers can be a whole arc; the start decides then.
+pub fn geodesic_median(
+    rotations: &[Matrix3<f64>],
+    start: &Matrix3<f64>,
+    iterations: usize,
+) -> Matrix3<f64> {
     let mut estimate = *start;
     for _ in 0..iterations {
         let mut num = Vector3::zeros();
         let mut den = 0.0;
         for r in rotations {
             let delta = log_map(&(estimate.transpose() * r));
-            let norm = delta.norm();
-            if norm < 1e-12 {
-                // At a sample the Weiszfeld weight is unbounded; skipping it is the usual guard.
-                continue;
-            }
+            // At a sample the Weiszfeld weight is unbounded: bounded at 1e6 /rad, a sample
+            // under the estimate holds it (two samples: the start stays, no oscillation).
+            let norm = delta.norm().max(1e-6);
             num += delta / norm;
             den += 1.0 / norm;
-        }
-        if den == 0.0 {
-            break;
         }
         let step = num / den;
         estimate *= Rotation3::new(step).matrix();
@@ -93,7 +102,9 @@ pub fn geodesic_median(rotations: &[Matrix3<f64>], start: &Matrix3<f64>, iterati
     let mut best = (l1_cost(&estimate, rotations), estimate);
     for r in rotations {
         let c = l1_cost(r, rotations);
-        if c < best.0 {
+        // Only a clearly lower cost wins: ties (a whole geodesic of minimisers) keep the
+        // iterate, whatever rounding says.
+        if c < best.0 - 1e-9 {
             best = (c, *r);
         }
     }
@@ -130,7 +141,12 @@ pub fn symmetric_distance_deg(a: &Matrix3<f64>, b: &Matrix3<f64>, symmetries: &[
 /// The seed is the pose with the most others within `agree_deg` (up to `symmetries`) and
 /// `agree_mm`; ties go to the most recent. Its group is re-expressed by the symmetry nearest
 /// the seed, then averaged (geodesic median, coordinate median).
-pub fn consensus(poses: &[Pose], symmetries: &[Symmetry], agree_deg: f64, agree_mm: f64) -> Option<Consensus> {
+pub fn consensus(
+    poses: &[Pose],
+    symmetries: &[Symmetry],
+    agree_deg: f64,
+    agree_mm: f64,
+) -> Option<Consensus> {
     let n = poses.len();
     if n == 0 {
         return None;
@@ -172,7 +188,10 @@ mod tests {
     use proptest::prelude::*;
 
     fn pose(axis: [f64; 3], deg: f64, t: [f64; 3]) -> Pose {
-        Pose::new(axis_angle(Vector3::from(axis), deg.to_radians()), Vector3::from(t))
+        Pose::new(
+            axis_angle(Vector3::from(axis), deg.to_radians()),
+            Vector3::from(t),
+        )
     }
 
     #[test]

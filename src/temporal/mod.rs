@@ -2,7 +2,8 @@
 //! world, known from TF), must agree from frame to frame; a failed estimate does not.
 //!
 //! [`Tracker`] associates each frame's estimates with tracks per object class in the fixed
-//! frame (overlap of the box the track predicts in the current image, or 3-D distance), keeps
+//! frame (overlap of the box the track predicts in the current image, the track's centre
+//! projected inside the detection's box, or 3-D distance), keeps
 //! each track's recent poses and their [`consensus`](consensus::consensus), and gives every
 //! estimate its [`TemporalFeatures`]: distance to the consensus of the track's earlier frames,
 //! track length, agreement share, distance to the previous frame. A track unseen for
@@ -15,7 +16,9 @@
 pub mod consensus;
 pub mod tracker;
 
-pub use consensus::{consensus, geodesic_median, nearest_equivalent, symmetric_distance_deg, Consensus};
+pub use consensus::{
+    consensus, geodesic_median, nearest_equivalent, symmetric_distance_deg, Consensus,
+};
 pub use tracker::{Observation, Tracker};
 
 use nalgebra::Vector3;
@@ -35,7 +38,8 @@ pub struct TemporalConfig {
     pub agree_deg: f64,
     /// … and their translations this close, as a share of the object's diameter.
     pub agree_share: f64,
-    /// An estimate joins a track whose predicted box overlaps its box by at least this IoU …
+    /// An estimate joins a track whose predicted box overlaps its box by at least this IoU,
+    /// whose centre projects inside its box, …
     pub min_iou: f64,
     /// … or whose position is this close, as a share of the object's diameter.
     pub gate_share: f64,
@@ -67,7 +71,12 @@ pub struct ObjectGeometry {
 
 impl ObjectGeometry {
     /// From a BOP bounding box (`min_x…`, `size_x…`, mm), diameter and symmetries.
-    pub fn new(diameter_mm: f64, min_mm: [f64; 3], size_mm: [f64; 3], symmetries: Vec<Symmetry>) -> Self {
+    pub fn new(
+        diameter_mm: f64,
+        min_mm: [f64; 3],
+        size_mm: [f64; 3],
+        symmetries: Vec<Symmetry>,
+    ) -> Self {
         let corner = |i: usize| {
             Vector3::from_fn(|a, _| min_mm[a] + if (i >> a) & 1 == 1 { size_mm[a] } else { 0.0 })
         };
@@ -151,7 +160,9 @@ impl TemporalFeatures {
     /// True when the track's consensus is trustworthy enough to stand in for a flagged frame:
     /// at least `min_history` earlier frames of which at least `min_agreement` agree.
     pub fn confident(&self, min_history: usize, min_agreement: f64) -> bool {
-        self.consensus_deg.is_finite() && self.history >= min_history && self.agreement >= min_agreement
+        self.consensus_deg.is_finite()
+            && self.history >= min_history
+            && self.agreement >= min_agreement
     }
 }
 

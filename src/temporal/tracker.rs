@@ -33,7 +33,10 @@ struct Track {
 impl Track {
     /// The pose the track expects the object at: its consensus, else its latest pose.
     fn reference(&self) -> Option<&Pose> {
-        self.consensus.as_ref().map(|c| &c.pose).or(self.poses.back())
+        self.consensus
+            .as_ref()
+            .map(|c| &c.pose)
+            .or(self.poses.back())
     }
 }
 
@@ -59,7 +62,11 @@ fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
 
 /// The box `[x, y, w, h]` (px) of the model's bounding-box corners at `pose` (model →
 /// camera), `None` when a corner is behind the camera.
-fn projected_box(geometry: &ObjectGeometry, pose: &Pose, intrinsics: &Intrinsics) -> Option<[f64; 4]> {
+fn projected_box(
+    geometry: &ObjectGeometry,
+    pose: &Pose,
+    intrinsics: &Intrinsics,
+) -> Option<[f64; 4]> {
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for c in &geometry.corners_mm {
         let p = intrinsics.project(&pose.transform(c))?;
@@ -88,6 +95,11 @@ impl Tracker {
     /// Tracks alive now.
     pub fn live_tracks(&self) -> usize {
         self.tracks.len()
+    }
+
+    /// Ids of the tracks alive now, ascending.
+    pub fn live_track_ids(&self) -> std::collections::BTreeSet<u64> {
+        self.tracks.iter().map(|t| t.id).collect()
     }
 
     /// Forgets every track (a new scene, a relocalised fixed frame).
@@ -134,11 +146,25 @@ impl Tracker {
                 let Some(reference) = t.reference().filter(|_| t.obj_id == o.obj_id) else {
                     continue;
                 };
-                let overlap = projected_box(geometry, &camera_from_world.compose(reference), intrinsics)
+                let in_camera = camera_from_world.compose(reference);
+                let overlap = projected_box(geometry, &in_camera, intrinsics)
                     .map_or(0.0, |b| iou(b, o.bbox_px));
+                // Where the track's centre falls in this image, relative to the box: 0 at its
+                // centre, 1 on its edge (depth errors of the reference move it little).
+                let [x, y, w, h] = o.bbox_px;
+                let offset =
+                    intrinsics
+                        .project(&in_camera.translation_mm)
+                        .map_or(f64::INFINITY, |c| {
+                            (2.0 * (c.x - x - 0.5 * w) / w.max(1e-9))
+                                .abs()
+                                .max((2.0 * (c.y - y - 0.5 * h) / h.max(1e-9)).abs())
+                        });
                 let distance = (reference.translation_mm - world[i].translation_mm).norm();
-                if overlap >= self.config.min_iou || distance <= gate_mm {
-                    pairs.push((overlap + (1.0 - distance / gate_mm).max(0.0), i, j));
+                if overlap >= self.config.min_iou || offset <= 1.0 || distance <= gate_mm {
+                    let score =
+                        overlap + (1.0 - offset).max(0.0) + (1.0 - distance / gate_mm).max(0.0);
+                    pairs.push((score, i, j));
                 }
             }
         }
@@ -213,13 +239,15 @@ fn features_against(
         previous_plain_deg: f64::NAN,
     };
     if let Some(previous) = track.poses.back() {
-        f.previous_deg = symmetric_distance_deg(&world.rotation, &previous.rotation, &geometry.symmetries);
+        f.previous_deg =
+            symmetric_distance_deg(&world.rotation, &previous.rotation, &geometry.symmetries);
         f.previous_plain_deg = rotation_error_deg(&world.rotation, &previous.rotation);
     }
     let mut canonical_camera = o.pose_camera;
     let consensus_world = track.consensus.as_ref().map(|c| c.pose);
     if let Some(c) = &track.consensus {
-        let (canonical, sym_deg) = nearest_equivalent(world, &c.pose.rotation, &geometry.symmetries);
+        let (canonical, sym_deg) =
+            nearest_equivalent(world, &c.pose.rotation, &geometry.symmetries);
         f.consensus_deg = sym_deg;
         f.consensus_plain_deg = rotation_error_deg(&world.rotation, &c.pose.rotation);
         f.consensus_mm = (world.translation_mm - c.pose.translation_mm).norm();
@@ -275,17 +303,31 @@ mod tests {
 
     #[test]
     fn iou_by_hand() {
-        assert_eq!(iou([0.0, 0.0, 10.0, 10.0], [5.0, 0.0, 10.0, 10.0]), 50.0 / 150.0);
+        assert_eq!(
+            iou([0.0, 0.0, 10.0, 10.0], [5.0, 0.0, 10.0, 10.0]),
+            50.0 / 150.0
+        );
         assert_eq!(iou([0.0, 0.0, 10.0, 10.0], [20.0, 0.0, 10.0, 10.0]), 0.0);
     }
 
     #[test]
     fn a_static_object_seen_by_a_moving_camera_stays_one_track_that_agrees() {
-        let object = Pose::new(axis_angle(Vector3::new(0.2, 1.0, 0.1), 0.7), Vector3::new(20.0, -10.0, 0.0));
-        let mut tracker = Tracker::new(TemporalConfig::default(), BTreeMap::from([(5, geometry(vec![]))]));
+        let object = Pose::new(
+            axis_angle(Vector3::new(0.2, 1.0, 0.1), 0.7),
+            Vector3::new(20.0, -10.0, 0.0),
+        );
+        let mut tracker = Tracker::new(
+            TemporalConfig::default(),
+            BTreeMap::from([(5, geometry(vec![]))]),
+        );
         for k in 0..8u64 {
             let cam = camera_at(5.0 * k as f64);
-            let out = tracker.update(k * 100_000_000, &cam, &intrinsics(), &[observe(&object, &cam, 5)]);
+            let out = tracker.update(
+                k * 100_000_000,
+                &cam,
+                &intrinsics(),
+                &[observe(&object, &cam, 5)],
+            );
             let f = out[0].as_ref().unwrap().features;
             assert_eq!((f.track_id, f.history), (1, k as usize));
             if k >= 1 {
@@ -302,33 +344,67 @@ mod tests {
     #[test]
     fn a_wrong_estimate_is_far_from_the_consensus_and_does_not_move_it() {
         let object = Pose::new(axis_angle(Vector3::x(), 0.3), Vector3::new(0.0, 0.0, 0.0));
-        let mut tracker = Tracker::new(TemporalConfig::default(), BTreeMap::from([(1, geometry(vec![]))]));
+        let mut tracker = Tracker::new(
+            TemporalConfig::default(),
+            BTreeMap::from([(1, geometry(vec![]))]),
+        );
         for k in 0..5u64 {
             let cam = camera_at(4.0 * k as f64);
-            tracker.update(k * 100_000_000, &cam, &intrinsics(), &[observe(&object, &cam, 1)]);
+            tracker.update(
+                k * 100_000_000,
+                &cam,
+                &intrinsics(),
+                &[observe(&object, &cam, 1)],
+            );
         }
         let cam = camera_at(20.0);
         // Rotated 40° about its own z, same place: the box overlaps, the rotation does not.
-        let wrong = object.compose(&Pose::new(axis_angle(Vector3::z(), 40f64.to_radians()), Vector3::zeros()));
+        let wrong = object.compose(&Pose::new(
+            axis_angle(Vector3::z(), 40f64.to_radians()),
+            Vector3::zeros(),
+        ));
         let mut o = observe(&wrong, &cam, 1);
         o.bbox_px = observe(&object, &cam, 1).bbox_px;
-        let f = tracker.update(500_000_000, &cam, &intrinsics(), &[o])[0].clone().unwrap();
+        let f = tracker.update(500_000_000, &cam, &intrinsics(), &[o])[0]
+            .clone()
+            .unwrap();
         assert_eq!(f.features.track_id, 1);
-        assert!((f.features.consensus_deg - 40.0).abs() < 1e-6, "{:?}", f.features);
+        assert!(
+            (f.features.consensus_deg - 40.0).abs() < 1e-6,
+            "{:?}",
+            f.features
+        );
         assert!(rotation_error_deg(&f.consensus_world.unwrap().rotation, &object.rotation) < 1e-6);
         // The next correct frame still agrees with the consensus.
         let cam = camera_at(24.0);
-        let f = tracker.update(600_000_000, &cam, &intrinsics(), &[observe(&object, &cam, 1)])[0].clone().unwrap();
+        let f = tracker.update(
+            600_000_000,
+            &cam,
+            &intrinsics(),
+            &[observe(&object, &cam, 1)],
+        )[0]
+        .clone()
+        .unwrap();
         assert!(f.features.consensus_deg < 1e-6);
         // Six earlier frames, the five correct ones in the consensus group: (5 − 1) / (6 − 1).
-        assert!((f.features.agreement - 0.8).abs() < 1e-12, "{:?}", f.features);
+        assert!(
+            (f.features.agreement - 0.8).abs() < 1e-12,
+            "{:?}",
+            f.features
+        );
     }
 
     #[test]
     fn two_objects_of_one_class_keep_their_tracks_and_old_tracks_age_out() {
-        let a = Pose::new(nalgebra::Matrix3::identity(), Vector3::new(-150.0, 0.0, 0.0));
+        let a = Pose::new(
+            nalgebra::Matrix3::identity(),
+            Vector3::new(-150.0, 0.0, 0.0),
+        );
         let b = Pose::new(nalgebra::Matrix3::identity(), Vector3::new(150.0, 0.0, 0.0));
-        let mut tracker = Tracker::new(TemporalConfig::default(), BTreeMap::from([(3, geometry(vec![]))]));
+        let mut tracker = Tracker::new(
+            TemporalConfig::default(),
+            BTreeMap::from([(3, geometry(vec![]))]),
+        );
         for k in 0..4u64 {
             let cam = camera_at(3.0 * k as f64);
             // Input order swaps every frame: association, not order, keeps the ids.
@@ -338,7 +414,10 @@ mod tests {
                 [observe(&b, &cam, 3), observe(&a, &cam, 3)]
             };
             let out = tracker.update(k * 100_000_000, &cam, &intrinsics(), &obs);
-            let ids: Vec<u64> = out.iter().map(|e| e.as_ref().unwrap().features.track_id).collect();
+            let ids: Vec<u64> = out
+                .iter()
+                .map(|e| e.as_ref().unwrap().features.track_id)
+                .collect();
             assert_eq!(ids, if k % 2 == 0 { vec![1, 2] } else { vec![2, 1] });
         }
         // 1.5 s later (max_age 1 s): both tracks are gone, a new one starts.
@@ -355,14 +434,29 @@ mod tests {
             translation_mm: Vector3::zeros(),
         };
         let object = Pose::new(axis_angle(Vector3::y(), 0.4), Vector3::zeros());
-        let mut tracker = Tracker::new(TemporalConfig::default(), BTreeMap::from([(6, geometry(vec![flip]))]));
+        let mut tracker = Tracker::new(
+            TemporalConfig::default(),
+            BTreeMap::from([(6, geometry(vec![flip]))]),
+        );
         for k in 0..3u64 {
             let cam = camera_at(5.0 * k as f64);
-            tracker.update(k * 100_000_000, &cam, &intrinsics(), &[observe(&object, &cam, 6)]);
+            tracker.update(
+                k * 100_000_000,
+                &cam,
+                &intrinsics(),
+                &[observe(&object, &cam, 6)],
+            );
         }
         let cam = camera_at(15.0);
         let flipped = object.compose(&Pose::new(flip.rotation, Vector3::zeros()));
-        let e = tracker.update(300_000_000, &cam, &intrinsics(), &[observe(&flipped, &cam, 6)])[0].clone().unwrap();
+        let e = tracker.update(
+            300_000_000,
+            &cam,
+            &intrinsics(),
+            &[observe(&flipped, &cam, 6)],
+        )[0]
+        .clone()
+        .unwrap();
         assert!(e.features.consensus_deg < 1e-6);
         assert!(e.features.consensus_plain_deg > 179.0);
         let expected = cam.inverse().compose(&object);
@@ -373,7 +467,12 @@ mod tests {
     fn unknown_objects_get_no_features() {
         let mut tracker = Tracker::new(TemporalConfig::default(), BTreeMap::new());
         let cam = camera_at(0.0);
-        let out = tracker.update(0, &cam, &intrinsics(), &[observe(&Pose::identity(), &cam, 9)]);
+        let out = tracker.update(
+            0,
+            &cam,
+            &intrinsics(),
+            &[observe(&Pose::identity(), &cam, 9)],
+        );
         assert_eq!(out, vec![None]);
     }
 }

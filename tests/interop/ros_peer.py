@@ -174,6 +174,15 @@ class PoseFailure(IdlStruct, typename=ros_type("metapose_msgs", "PoseFailure")):
     repaired: bool = False
     original_pose: Pose = field(default_factory=Pose)
     original_failure_probability: t.float64 = 0.0
+    track_id: t.uint32 = 0
+    consensus_valid: bool = False
+    consensus_pose: Pose = field(default_factory=Pose)
+    consensus_rotation_deg: t.float64 = 0.0
+    consensus_translation_m: t.float64 = 0.0
+    track_agreement: t.float64 = 0.0
+    temporal_detector: bool = False
+    single_frame_failure_probability: t.float64 = 0.0
+    held_by_stability_gate: bool = False
 
 
 @dataclass

@@ -47,6 +47,26 @@ pub struct PoseFailure {
     pub original_pose: Pose,
     /// Its P(rotation error > `tau_deg`); NaN when unscored.
     pub original_failure_probability: f64,
+    /// The pose's track in the fixed frame (`fixed_frame`); 0 when not tracked.
+    pub track_id: u32,
+    /// The track had a consensus of its earlier frames.
+    pub consensus_valid: bool,
+    /// That consensus in this image's camera frame, model → camera, m (identity when not
+    /// valid).
+    pub consensus_pose: Pose,
+    /// Rotation from `pose` to the consensus up to symmetry, degrees; NaN without one.
+    pub consensus_rotation_deg: f64,
+    /// Translation from `pose` to the consensus, m; NaN without one.
+    pub consensus_translation_m: f64,
+    /// Share of the track's earlier frames that agree with the consensus.
+    pub track_agreement: f64,
+    /// `failure_probability` and `threshold` are the temporal detector's.
+    pub temporal_detector: bool,
+    /// The single-frame detector's probability (= `failure_probability` without the temporal
+    /// detector).
+    pub single_frame_failure_probability: f64,
+    /// Accepted by the detector, held back by the stability gate.
+    pub held_by_stability_gate: bool,
 }
 
 impl PoseFailure {
