@@ -9,5 +9,6 @@ bool pose_valid
 geometry_msgs/Pose rejected_pose # the pose that was rejected, metres (identity if none)
 float64 failure_probability      # NaN when unscored
 string reason                    # "predicted_failure" (rotation), "predicted_translation_failure"
-                                 # (only the translation detector rejected it) or the status of
+                                 # (only the translation detector rejected it), "unstable_track"
+                                 # (only the stability gate held it back) or the status of
                                  # an unscored object

@@ -247,3 +247,77 @@ fn node_with_fixed_frame_fed_a_sequence_bag_answers_like_replay() {
     }
     assert!(tracked >= 40, "{tracked} tracked objects");
 }
+
+/// Replays the sequence bag with the shipped detectors (their temporal detectors and tracking
+/// geometry), tracking in `world`, with or without the stability gate; returns the results
+/// bag's `~/pose_failures` and `~/reestimate`.
+fn replay_shipped(
+    name: &str,
+    stability: bool,
+) -> (
+    Vec<PoseFailureArray>,
+    Vec<metapose::ros::msgs::metapose_msgs::ReestimationRequest>,
+) {
+    let s = setup();
+    let params = s.dir.join(format!("{name}.yaml"));
+    std::fs::write(
+        &params,
+        format!(
+            "metapose:\n  ros__parameters:\n    fixed_frame: world\n    tau_deg: 5.0\n    stability_gate: {stability}\n    reestimate_cooldown_s: 0.0\n"
+        ),
+    )
+    .unwrap();
+    let out = s.dir.join(format!("{name}.mcap"));
+    common::metapose(
+        &[
+            "replay",
+            &p(&s.bag),
+            "--out",
+            &p(&out),
+            "--params-file",
+            &p(&params),
+            "--no-overlays",
+        ],
+        b"",
+    );
+    (
+        common::live::messages(&out, "/metapose/pose_failures"),
+        common::live::messages(&out, "/metapose/reestimate"),
+    )
+}
+
+#[test]
+fn the_stability_gate_only_holds_back_poses_the_detector_accepted() {
+    use metapose::ros::msgs::metapose_msgs::PoseFailure;
+    let (open, _) = replay_shipped("open", false);
+    let (gated, requests) = replay_shipped("gated", true);
+    assert_eq!(open.len(), 12);
+    let (mut held, mut accepted, mut temporal) = (0, 0, 0);
+    for (o, g) in open.iter().zip(&gated) {
+        for (a, b) in o.objects.iter().zip(&g.objects) {
+            // Same detector, same probabilities: only the verdict of held poses differs.
+            assert_eq!(
+                a.failure_probability.to_bits(),
+                b.failure_probability.to_bits()
+            );
+            temporal += usize::from(a.temporal_detector);
+            if b.held_by_stability_gate {
+                held += 1;
+                assert_eq!(
+                    (a.verdict, b.verdict),
+                    (PoseFailure::ACCEPTED, PoseFailure::REJECTED)
+                );
+                assert!(requests
+                    .iter()
+                    .any(|r| r.header == g.header && r.id == b.id && r.reason == "unstable_track"));
+            } else {
+                assert_eq!(a.verdict, b.verdict, "{a:?}");
+            }
+            accepted += usize::from(b.verdict == PoseFailure::ACCEPTED);
+        }
+    }
+    // A track's first accepted frames cannot have 3 accepted of the last 5: they are held.
+    assert!(held > 0, "nothing held");
+    assert!(temporal > 0, "the shipped temporal detectors decided");
+    eprintln!("held {held}, accepted with the gate {accepted}, temporal verdicts {temporal}");
+}

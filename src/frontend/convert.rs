@@ -473,6 +473,9 @@ pub fn frame_outputs(
                 rejected_pose: pose,
                 failure_probability: p,
                 reason: match (verdict, r.p_fail.zip(r.threshold)) {
+                    (PoseFailure::REJECTED, _) if r.temporal.as_ref().is_some_and(|t| t.held) => {
+                        "unstable_track".into()
+                    }
                     (PoseFailure::REJECTED, Some((p, t))) if p < t => {
                         "predicted_translation_failure".into()
                     }

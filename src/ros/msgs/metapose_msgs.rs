@@ -109,7 +109,8 @@ pub struct ReestimationRequest {
     /// NaN when unscored.
     pub failure_probability: f64,
     /// `predicted_failure` (rotation), `predicted_translation_failure` (only the translation
-    /// detector rejected the pose) or the status of an unscored object.
+    /// detector rejected the pose), `unstable_track` (only the stability gate held it back) or
+    /// the status of an unscored object.
     pub reason: String,
 }
 
