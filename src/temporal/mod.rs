@@ -43,6 +43,9 @@ pub struct TemporalConfig {
     pub min_iou: f64,
     /// … or whose position is this close, as a share of the object's diameter.
     pub gate_share: f64,
+    /// The distance gate when the frame has one estimate of the class and the class one live
+    /// track (nothing to confuse them with), share of the diameter.
+    pub gate_share_unambiguous: f64,
 }
 
 impl Default for TemporalConfig {
@@ -54,6 +57,7 @@ impl Default for TemporalConfig {
             agree_share: 0.1,
             min_iou: 0.3,
             gate_share: 0.5,
+            gate_share_unambiguous: 2.0,
         }
     }
 }

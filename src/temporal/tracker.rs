@@ -137,11 +137,27 @@ impl Tracker {
             .collect();
         // Candidate pairs (score, observation, track); the best first, each used once.
         let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+        // Per class: (estimates in this frame, live tracks).
+        let mut per_class: BTreeMap<u32, (usize, usize)> = BTreeMap::new();
+        for o in observations {
+            per_class.entry(o.obj_id).or_default().0 += 1;
+        }
+        for t in &self.tracks {
+            per_class.entry(t.obj_id).or_default().1 += 1;
+        }
         for (i, o) in observations.iter().enumerate() {
             let Some(geometry) = self.objects.get(&o.obj_id) else {
                 continue;
             };
-            let gate_mm = self.config.gate_share * geometry.diameter_mm;
+            // One estimate of a class and one track of it: nothing to confuse them with, so
+            // the distance gate widens (views far apart carry larger position errors).
+            let unambiguous = per_class.get(&o.obj_id) == Some(&(1, 1));
+            let share = if unambiguous {
+                self.config.gate_share_unambiguous
+            } else {
+                self.config.gate_share
+            };
+            let gate_mm = share * geometry.diameter_mm;
             for (j, t) in self.tracks.iter().enumerate() {
                 let Some(reference) = t.reference().filter(|_| t.obj_id == o.obj_id) else {
                     continue;
@@ -425,6 +441,40 @@ mod tests {
         let out = tracker.update(1_800_000_000, &cam, &intrinsics(), &[observe(&a, &cam, 3)]);
         assert_eq!(out[0].as_ref().unwrap().features.track_id, 3);
         assert_eq!(tracker.live_tracks(), 1);
+    }
+
+    #[test]
+    fn a_far_estimate_joins_the_only_track_of_its_class_but_not_one_of_two() {
+        let a = Pose::new(nalgebra::Matrix3::identity(), Vector3::new(0.0, 0.0, 0.0));
+        let b = Pose::new(nalgebra::Matrix3::identity(), Vector3::new(0.0, 400.0, 0.0));
+        // 150 mm off (1.5 diameters) with a box that neither overlaps nor holds the centre.
+        let far = Pose::new(nalgebra::Matrix3::identity(), Vector3::new(150.0, 0.0, 0.0));
+        let cam = camera_at(0.0);
+        let mut o = observe(&far, &cam, 2);
+        o.bbox_px = [0.0, 0.0, 5.0, 5.0];
+        let mut one = Tracker::new(
+            TemporalConfig::default(),
+            BTreeMap::from([(2, geometry(vec![]))]),
+        );
+        one.update(0, &cam, &intrinsics(), &[observe(&a, &cam, 2)]);
+        let e = one.update(100_000_000, &cam, &intrinsics(), &[o])[0]
+            .clone()
+            .unwrap();
+        assert_eq!(e.features.track_id, 1, "the only track of its class");
+        let mut two = Tracker::new(
+            TemporalConfig::default(),
+            BTreeMap::from([(2, geometry(vec![]))]),
+        );
+        two.update(
+            0,
+            &cam,
+            &intrinsics(),
+            &[observe(&a, &cam, 2), observe(&b, &cam, 2)],
+        );
+        let e = two.update(100_000_000, &cam, &intrinsics(), &[o])[0]
+            .clone()
+            .unwrap();
+        assert_eq!(e.features.track_id, 3, "two tracks of the class: a new one");
     }
 
     #[test]
