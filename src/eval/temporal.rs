@@ -17,8 +17,7 @@ use crate::bop::ModelInfo;
 use crate::camera::Intrinsics;
 use crate::geometry::{rotation_error_deg, symmetry_transforms, Pose};
 use crate::temporal::{
-    nearest_equivalent, symmetric_distance_deg, ObjectGeometry, Observation, StabilityGate,
-    TemporalConfig, Tracker,
+    symmetric_distance_deg, ObjectGeometry, Observation, StabilityGate, TemporalConfig, Tracker,
 };
 
 /// A track stands in for a flagged frame (consensus repair) with at least this many earlier
@@ -89,11 +88,13 @@ pub struct Tracking {
 /// Record indices in image order: bag, scene, image, instance.
 fn image_order(records: &[Record]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..records.len()).collect();
-    order.sort_by(|&a, &b| {
-        let key = |r: &Record| (r.bag.clone(), r.scene_id, r.im_id, r.inst);
-        key(&records[a]).cmp(&key(&records[b]))
-    });
+    order.sort_by_key(|&i| (image_key(&records[i]), records[i].inst));
     order
+}
+
+/// The image a record belongs to: bag, scene, image.
+fn image_key(r: &Record) -> (Option<&str>, u32, u32) {
+    (r.bag.as_deref(), r.scene_id, r.im_id)
 }
 
 /// Runs the tracker over `records` image by image (a new scene or bag starts afresh; image
@@ -114,20 +115,13 @@ pub fn annotate(
     // Per track: the last canonical pose in the world.
     let mut last_canonical: BTreeMap<u64, Pose> = BTreeMap::new();
     let mut scene: Option<(Option<String>, u32)> = None;
-    let mut start = 0;
-    while start < order.len() {
-        let first = &records[order[start]];
-        let key = (first.bag.clone(), first.scene_id, first.im_id);
-        let end = start
-            + order[start..]
-                .iter()
-                .take_while(|&&i| {
-                    let r = &records[i];
-                    (r.bag.clone(), r.scene_id, r.im_id) == key
-                })
-                .count();
-        let image: Vec<usize> = order[start..end].to_vec();
-        start = end;
+    let images: Vec<Vec<usize>> = order
+        .chunk_by(|&a, &b| image_key(&records[a]) == image_key(&records[b]))
+        .map(<[usize]>::to_vec)
+        .collect();
+    for image in images {
+        let (bag, scene_id, im_id) = image_key(&records[image[0]]);
+        let key = (bag.map(str::to_string), scene_id, im_id);
         let this_scene = (key.0.clone(), key.1);
         if scene.as_ref() != Some(&this_scene) {
             tracker.reset();
@@ -143,21 +137,20 @@ pub fn annotate(
         };
         out.frames += 1;
         let world_from_camera = w2c.inverse();
-        let tracked: Vec<usize> = image
+        // (record index, what the tracker sees of it), for the posed records of known objects.
+        let (tracked, observations): (Vec<usize>, Vec<Observation>) = image
             .iter()
-            .copied()
-            .filter(|&i| records[i].has_pose() && objects.contains_key(&records[i].obj_id))
-            .collect();
-        let observations: Vec<Observation> = tracked
-            .iter()
+            .filter(|&&i| records[i].has_pose() && objects.contains_key(&records[i].obj_id))
             .filter_map(|&i| {
-                Some(Observation {
-                    obj_id: records[i].obj_id,
-                    pose_camera: records[i].pose()?,
-                    bbox_px: records[i].bbox,
-                })
+                let r = &records[i];
+                let observation = Observation {
+                    obj_id: r.obj_id,
+                    pose_camera: r.pose()?,
+                    bbox_px: r.bbox,
+                };
+                Some((i, observation))
             })
-            .collect();
+            .unzip();
         let estimates = tracker.update(
             u64::from(key.2) * period_ns,
             &world_from_camera,
@@ -196,12 +189,8 @@ pub fn annotate(
                     );
                     f.flips_canonical += usize::from(flipped(plain, sym));
                 }
-                // Keep the canonical pose consistent with the consensus it was aligned to.
-                let aligned = match e.consensus_world {
-                    Some(c) => nearest_equivalent(&canonical, &c.rotation, &geometry.symmetries).0,
-                    None => canonical,
-                };
-                last_canonical.insert(e.features.track_id, aligned);
+                // Already the symmetric equivalent nearest the track's consensus.
+                last_canonical.insert(e.features.track_id, canonical);
             }
         }
     }
@@ -341,7 +330,8 @@ pub fn assess(
             let failed = err > tau_deg;
             let name = names.get(&r.obj_id).cloned().unwrap_or_default();
             let temporal_accepted = temporal.and_then(|t| t.get(fold)?.get(&i).copied());
-            let entry = last.get(&f.track_id);
+            let previous = last.remove(&f.track_id);
+            let entry = previous.as_ref();
             let history: &[bool] = entry.map_or(&[], |e| &e.3);
             let stable = gate.passes(accepted, &f, history);
             for key in [name, "all".to_string()] {
@@ -364,11 +354,8 @@ pub fn assess(
                 a.failed_before += usize::from(failed);
                 a.failed_after += usize::from(after);
             }
-            let mut h = entry.map(|e| e.3.clone()).unwrap_or_default();
-            h.push(accepted);
-            if h.len() > gate.n {
-                h.remove(0);
-            }
+            let mut h = previous.map(|e| e.3).unwrap_or_default();
+            gate.remember(&mut h, accepted);
             last.insert(f.track_id, (accepted, stable, temporal_accepted, h));
         }
     }

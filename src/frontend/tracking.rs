@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 
 use super::frame::RanFrame;
 use crate::detector::Detector;
+use crate::geometry::Pose;
 use crate::pipeline::{Pipeline, Status, TemporalOutcome};
 use crate::temporal::{Observation, StabilityGate, TemporalConfig, Tracker};
 use crate::tf::{LookupError, TransformBuffer};
@@ -52,60 +53,73 @@ impl TrackingStage {
         }
     }
 
-    /// The fixed frame.
-    pub fn fixed_frame(&self) -> &str {
-        &self.fixed_frame
-    }
-
     /// Tracks created so far.
     pub fn tracks_created(&self) -> u64 {
         self.tracker.tracks_created()
     }
 
-    /// Tracks one frame at τ (degrees): fills each posed result's `temporal`, and applies the
-    /// temporal detector and the stability gate to its verdict. Unscorable frames are left
-    /// alone.
+    /// The camera's pose in the fixed frame at the frame's stamp (fixed ← image frame, mm);
+    /// `Ok(None)` for an unscorable frame, which is not tracked.
     ///
     /// # Errors
-    /// The TF lookup's error when the fixed frame ← image frame transform is not known at the
-    /// image's stamp; the frame's results are then untouched.
+    /// The TF lookup's error when the transform is not known at the image's stamp.
+    pub fn locate(
+        &self,
+        frame: &RanFrame,
+        tf: &TransformBuffer,
+    ) -> Result<Option<Pose>, LookupError> {
+        if frame.scene.is_none() {
+            return Ok(None);
+        }
+        let stamp = frame.header.stamp.to_nanos();
+        tf.lookup(&self.fixed_frame, &frame.header.frame_id, stamp)
+            .map(Some)
+    }
+
+    /// [`TrackingStage::locate`], then [`TrackingStage::track`].
+    ///
+    /// # Errors
+    /// The TF lookup's error; the frame's results are then untouched.
     pub fn apply(
         &mut self,
         frame: &mut RanFrame,
         tf: &TransformBuffer,
         tau_deg: f64,
     ) -> Result<(), LookupError> {
+        if let Some(world_from_camera) = self.locate(frame, tf)? {
+            self.track(frame, &world_from_camera, tau_deg);
+        }
+        Ok(())
+    }
+
+    /// Tracks one scored frame at τ (degrees), the camera at `world_from_camera`: fills each
+    /// posed result's `temporal`, and applies the temporal detector and the stability gate to
+    /// its verdict.
+    pub fn track(&mut self, frame: &mut RanFrame, world_from_camera: &Pose, tau_deg: f64) {
         let Some((_, camera)) = &frame.scene else {
-            return Ok(());
+            return;
         };
         let stamp = frame.header.stamp.to_nanos();
-        let world_from_camera = tf.lookup(&self.fixed_frame, &frame.header.frame_id, stamp)?;
         let camera_from_world = world_from_camera.inverse();
-        let tracked: Vec<usize> = frame
+        // (result index, what the tracker sees of it), for the posed results of tracked objects.
+        let (tracked, observations): (Vec<usize>, Vec<Observation>) = frame
             .results
             .iter()
             .enumerate()
-            .filter(|(_, r)| {
-                r.pose.is_some()
-                    && matches!(r.status, Status::Ok | Status::NoDetector)
-                    && r.obj_id.is_some_and(|id| self.tracker.object(id).is_some())
-            })
-            .map(|(i, _)| i)
-            .collect();
-        let observations: Vec<Observation> = tracked
-            .iter()
-            .filter_map(|&i| {
-                let r = &frame.results[i];
-                Some(Observation {
-                    obj_id: r.obj_id?,
+            .filter(|(_, r)| matches!(r.status, Status::Ok | Status::NoDetector))
+            .filter_map(|(i, r)| {
+                let obj_id = r.obj_id.filter(|&id| self.tracker.object(id).is_some())?;
+                let observation = Observation {
+                    obj_id,
                     pose_camera: r.pose?,
                     bbox_px: frame.detections[r.detection].detection.bbox_px,
-                })
+                };
+                Some((i, observation))
             })
-            .collect();
+            .unzip();
         let estimates =
             self.tracker
-                .update(stamp, &world_from_camera, &camera.intrinsics, &observations);
+                .update(stamp, world_from_camera, &camera.intrinsics, &observations);
         for (&i, estimate) in tracked.iter().zip(estimates) {
             let Some(e) = estimate else { continue };
             let r = &mut frame.results[i];
@@ -144,15 +158,11 @@ impl TrackingStage {
                     r.failed = Some(true);
                     outcome.held = true;
                 }
-                history.push(accepted);
-                if history.len() > gate.n {
-                    history.remove(0);
-                }
+                gate.remember(history, accepted);
             }
             r.temporal = Some(outcome);
         }
         let live = self.tracker.live_track_ids();
         self.history.retain(|id, _| live.contains(id));
-        Ok(())
     }
 }

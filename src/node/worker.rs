@@ -63,12 +63,17 @@ pub(super) fn spawn_worker(
                     failure.into_unscorable().run(&mut pipeline)
                 });
                 let Ok(mut ran) = ran else { continue };
+                // The buffer is locked for the lookup only, not for the tracking.
                 let tracking_missing = tracking.as_mut().and_then(|(stage, tf)| {
-                    let tf = tf.lock().expect("tf lock");
-                    let e = stage
-                        .apply(&mut ran, &tf, pipeline.config().tau_deg)
-                        .err()?;
-                    Some((e.reason(), e.to_string()))
+                    let found = stage.locate(&ran, &tf.lock().expect("tf lock"));
+                    match found {
+                        Ok(Some(world_from_camera)) => {
+                            stage.track(&mut ran, &world_from_camera, pipeline.config().tau_deg);
+                            None
+                        }
+                        Ok(None) => None,
+                        Err(e) => Some((e.reason(), e.to_string())),
+                    }
                 });
                 let network_ms = ran.scene.is_some().then(|| ran.network_us() * 1e-3);
                 let latency_ms = job

@@ -225,6 +225,15 @@ impl StabilityGate {
             && features.consensus_deg <= self.max_deg
             && features.consensus_share <= self.max_share
     }
+
+    /// Appends a frame's single-frame verdict to its track's `history` (oldest first), keeping
+    /// the last `n`: what [`StabilityGate::passes`] looks back on.
+    pub fn remember(&self, history: &mut Vec<bool>, accepted: bool) {
+        history.push(accepted);
+        if history.len() > self.n {
+            history.drain(..history.len() - self.n);
+        }
+    }
 }
 
 /// NaN (a feature without a value) as JSON `null`, and back.

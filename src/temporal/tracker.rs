@@ -92,11 +92,6 @@ impl Tracker {
         self.created
     }
 
-    /// Tracks alive now.
-    pub fn live_tracks(&self) -> usize {
-        self.tracks.len()
-    }
-
     /// Ids of the tracks alive now, ascending.
     pub fn live_track_ids(&self) -> std::collections::BTreeSet<u64> {
         self.tracks.iter().map(|t| t.id).collect()
@@ -105,11 +100,6 @@ impl Tracker {
     /// Forgets every track (a new scene, a relocalised fixed frame).
     pub fn reset(&mut self) {
         self.tracks.clear();
-    }
-
-    /// The settings.
-    pub fn config(&self) -> &TemporalConfig {
-        &self.config
     }
 
     /// The geometry of an object, when tracked.
@@ -220,9 +210,8 @@ impl Tracker {
                 track.poses.pop_front();
             }
             track.last_stamp_ns = track.last_stamp_ns.max(stamp_ns);
-            let poses: Vec<Pose> = track.poses.iter().copied().collect();
             track.consensus = consensus(
-                &poses,
+                track.poses.make_contiguous(),
                 &geometry.symmetries,
                 self.config.agree_deg,
                 self.config.agree_share * geometry.diameter_mm,
@@ -440,7 +429,7 @@ mod tests {
         let cam = camera_at(12.0);
         let out = tracker.update(1_800_000_000, &cam, &intrinsics(), &[observe(&a, &cam, 3)]);
         assert_eq!(out[0].as_ref().unwrap().features.track_id, 3);
-        assert_eq!(tracker.live_tracks(), 1);
+        assert_eq!(tracker.live_track_ids().len(), 1);
     }
 
     #[test]
