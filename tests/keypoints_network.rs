@@ -8,7 +8,8 @@ mod common;
 use std::path::PathBuf;
 
 use metapose::keypoints::{
-    CropRequest, CropWindow, KeypointModel, KeypointNetwork, NetworkError, RgbView,
+    CropRequest, CropWindow, Decoder, Decoding, KeypointModel, KeypointNetwork, NetworkError,
+    RgbView,
 };
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
@@ -277,6 +278,76 @@ fn trained_model_gives_pythons_keypoints_on_a_real_crop() {
         dpx <= 1e-3 && ds <= 1e-4,
         "Rust and Python disagree: {dpx} px, {ds}"
     );
+}
+
+/// A little-endian float32, C-order `.npy` file (format 1.0 or 2.0): its values.
+fn read_npy_f32(path: &std::path::Path) -> Vec<f32> {
+    let bytes = std::fs::read(path).unwrap();
+    assert_eq!(
+        &bytes[..6],
+        b"\x93NUMPY",
+        "{} is not an npy file",
+        path.display()
+    );
+    let (len, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        _ => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+    };
+    let header = std::str::from_utf8(&bytes[start..start + len]).unwrap();
+    assert!(
+        header.contains("'<f4'") && header.contains("'fortran_order': False"),
+        "{header}"
+    );
+    bytes[start + len..]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+/// The modulated (DARK) rule decodes the trained network's real heatmaps of the fixture crop
+/// exactly as `train/geometry.py::decode_heatmaps_modulated` does, and the log-parabola as
+/// `decode_heatmaps` does.
+#[test]
+fn decoders_give_pythons_positions_on_real_heatmaps() {
+    let fixture = common::repo().join("tests/fixtures/keypoints_model");
+    let meta: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("meta.json")).unwrap()).unwrap();
+    let hm = read_npy_f32(&fixture.join("heatmaps_ref.npy"));
+    let shape: Vec<usize> = meta["heatmaps_shape"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    assert_eq!(hm.len(), shape.iter().product::<usize>());
+    let (m_h, m_w) = (shape[2], shape[3]);
+    let start = meta["channel_start"].as_u64().unwrap() as usize;
+    let count = meta["channel_count"].as_u64().unwrap() as usize;
+    let sigma = meta["modulated_sigma_cells"].as_f64().unwrap();
+    for (rule, key) in [
+        (Decoding::LogParabola, "keypoints_heatmap_xy"),
+        (
+            Decoding::ModulatedLogParabola { sigma_cells: sigma },
+            "keypoints_heatmap_xy_modulated",
+        ),
+    ] {
+        let mut decoder = Decoder::new(rule);
+        let want = meta[key].as_array().unwrap();
+        assert_eq!(want.len(), count);
+        let mut worst = 0.0f64;
+        for (k, w) in want.iter().enumerate() {
+            let off = (start + k) * m_h * m_w;
+            let p = decoder.decode(&hm[off..off + m_h * m_w], m_w, m_h);
+            worst = worst
+                .max((p.position.x - w[0].as_f64().unwrap()).abs())
+                .max((p.position.y - w[1].as_f64().unwrap()).abs());
+        }
+        println!("{rule:?}: max |Rust − Python| {worst:.2e} cells over {count} keypoints");
+        assert!(worst <= 1e-9, "{rule:?}: {worst} cells");
+    }
 }
 
 /// SHA-256 of a file, by Python's hashlib (the same digest the fixture recorded).

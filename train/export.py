@@ -130,7 +130,15 @@ def model_extent(info, obj_id):
             "size": [float(m["size_x"]), float(m["size_y"]), float(m["size_z"])]}
 
 
-def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data_note):
+def decoding_section(rule, sigma):
+    """The card's `output.decoding` (the rules of geometry.decode_by_rule)."""
+    if rule == "modulated_log_parabola":
+        return {"rule": rule, "sigma_cells": float(sigma)}
+    return {"rule": "log_parabola"}
+
+
+def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data_note,
+               decoding="log_parabola"):
     a = ck["args"]
     N, M = a["input_size"], a["heatmap_size"]
     cfg = ck["config"]
@@ -159,6 +167,7 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
             "target": f"Gaussian exp(-d^2 / (2 sigma^2)), sigma = {a['sigma']} heatmap cells, peak 1, "
                       "centred on the keypoint's projection at the GT pose (all keypoints, occluded and "
                       "off-crop ones too)",
+            "decoding": decoding_section(decoding, a["sigma"]),
         },
         "crop": crop_section(N, M),
         "decode_used_for_metrics": "argmax cell, then per axis a parabola through log(max(h, 1e-10)) at "
@@ -211,6 +220,8 @@ def main(argv=None):
     ap.add_argument("--synth-command", default="")
     ap.add_argument("--data-note", default="")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--decoding", default="log_parabola", choices=["log_parabola", "modulated_log_parabola"],
+                    help="the card's heatmap decoding rule (modulated: DARK's blur of the training sigma first)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     ck_path = args.ckpt if os.path.exists(args.ckpt) else os.path.join(args.run, f"{args.ckpt}.pt")
@@ -229,7 +240,7 @@ def main(argv=None):
     if not synth:
         p = os.path.join(a["data"], "SYNTH_COMMAND")
         synth = open(p).read().strip() if os.path.exists(p) else ""
-    write_card(args.card, args.onnx, ck, check, objects, obj_src, synth, args.data_note)
+    write_card(args.card, args.onnx, ck, check, objects, obj_src, synth, args.data_note, args.decoding)
     print(f"wrote {args.card} ({n_params(net)} parameters, checkpoint {ck_path})")
 
 

@@ -28,6 +28,8 @@ Made by \`train/fixture.sh\` (\`train/reference_heatmaps.py --cut\`; run by fini
 - \`crop_input.npy\`: 1x3x128x128 float32, the exact network input (normalised, NCHW, RGB).
 - \`heatmaps_ref.npy\`: 1xCx32x32 float32, Python onnxruntime's output for that input.
 - \`meta.json\`: box, crop origin/side, object and channel range, decoded keypoints (u, v, s) in
-  source.png pixels.
+  source.png pixels by the card's decoding rule, and the heatmap positions by both rules
+  (\`keypoints_heatmap_xy\`: log-parabola, \`keypoints_heatmap_xy_modulated\`: modulated, blur
+  \`modulated_sigma_cells\`).
 EOR
 du -sh tests/fixtures/keypoints_model

@@ -137,3 +137,117 @@ def decode_heatmaps(hm):
     dy = np.where(oky, offset(maps[k, iym, ix], peak, maps[k, iyp, ix]), 0.0)
     pos = np.stack([ix + dx, iy + dy], axis=1)
     return pos.reshape(shp + (2,)), peak.reshape(shp)
+
+
+def _gaussian_kernel_1d(sigma):
+    r = int(np.ceil(3.0 * sigma))
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    return k / k.sum()
+
+
+def modulate_heatmaps(hm, sigma):
+    """DARK's distribution modulation: a separable Gaussian blur (zero border) of each channel,
+    rescaled so that its maximum equals the channel's original maximum.
+
+    hm: (..., M, M). Returns float64 of the same shape.
+    """
+    hm = np.asarray(hm, dtype=np.float64)
+    k = _gaussian_kernel_1d(sigma)
+    r = len(k) // 2
+    m_y, m_x = hm.shape[-2:]
+    maps = np.maximum(hm.reshape(-1, m_y, m_x), 0.0)
+    pad = np.pad(maps, ((0, 0), (r, r), (r, r)))
+    rows = sum(k[i] * pad[:, :, i:i + m_x] for i in range(len(k)))  # (n, m_y + 2r, m_x)
+    blur = sum(k[i] * rows[:, i:i + m_y, :] for i in range(len(k)))  # (n, m_y, m_x)
+    top = maps.reshape(len(maps), -1).max(axis=1)
+    bmax = blur.reshape(len(blur), -1).max(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(bmax > 0, top / bmax, 0.0)
+    return (blur * scale[:, None, None]).reshape(hm.shape)
+
+
+def decode_heatmaps_dark(hm, sigma, step=1):
+    """Distribution-aware decoding (DARK, Zhang et al. 2020): modulate the heatmap
+    (`modulate_heatmaps`), then a second-order Taylor expansion of its log at the argmax of the
+    original channel, offset = -H^-1 g (full 2x2 Hessian). `step` is the spacing of the second
+    differences (DARK's code uses 2; 1 is the plain 3x3 stencil). The offset is clamped to
+    +-1 cell per axis, skipped at the border (within `step` cells) and where H is not negative
+    definite. Confidence = the original channel's peak.
+
+    Returns (pos (..., 2) as (hx, hy), peak (...,)) like `decode_heatmaps`.
+    """
+    hm = np.asarray(hm, dtype=np.float64)
+    shp = hm.shape[:-2]
+    m_y, m_x = hm.shape[-2:]
+    maps = hm.reshape(-1, m_y, m_x)
+    n = maps.shape[0]
+    flat = maps.reshape(n, -1)
+    idx = flat.argmax(axis=1)
+    peak = flat[np.arange(n), idx]
+    iy, ix = np.divmod(idx, m_x)
+    lg = np.log(np.maximum(modulate_heatmaps(maps, sigma), 1e-10))
+    k = np.arange(n)
+    s = step
+    ok = (ix >= s) & (ix < m_x - s) & (iy >= s) & (iy < m_y - s)
+    cx = lambda d: np.clip(ix + d, 0, m_x - 1)  # noqa: E731
+    cy = lambda d: np.clip(iy + d, 0, m_y - 1)  # noqa: E731
+    c = lg[k, iy, ix]
+    gx = 0.5 * (lg[k, iy, cx(1)] - lg[k, iy, cx(-1)])
+    gy = 0.5 * (lg[k, cy(1), ix] - lg[k, cy(-1), ix])
+    hxx = (lg[k, iy, cx(s)] - 2 * c + lg[k, iy, cx(-s)]) / (s * s)
+    hyy = (lg[k, cy(s), ix] - 2 * c + lg[k, cy(-s), ix]) / (s * s)
+    hxy = 0.25 * (lg[k, cy(1), cx(1)] - lg[k, cy(-1), cx(1)] - lg[k, cy(1), cx(-1)] + lg[k, cy(-1), cx(-1)])
+    det = hxx * hyy - hxy * hxy
+    ok &= (hxx < 0) & (det > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dx = np.where(ok, -(hyy * gx - hxy * gy) / det, 0.0)
+        dy = np.where(ok, -(hxx * gy - hxy * gx) / det, 0.0)
+    dx, dy = np.clip(dx, -1.0, 1.0), np.clip(dy, -1.0, 1.0)
+    pos = np.stack([ix + dx, iy + dy], axis=1)
+    return pos.reshape(shp + (2,)), peak.reshape(shp)
+
+
+def decode_heatmaps_local_mean(hm, radius=1):
+    """Argmax, then the value-weighted mean position of the (2r+1)^2 window around it (values
+    below zero count as zero; the window is cut at the border). Confidence = the peak."""
+    hm = np.asarray(hm, dtype=np.float64)
+    shp = hm.shape[:-2]
+    m_y, m_x = hm.shape[-2:]
+    maps = np.maximum(hm.reshape(-1, m_y, m_x), 0.0)
+    n = maps.shape[0]
+    flat = maps.reshape(n, -1)
+    idx = np.asarray(hm.reshape(n, -1).argmax(axis=1))
+    peak = hm.reshape(n, -1)[np.arange(n), idx]
+    iy, ix = np.divmod(idx, m_x)
+    pos = np.zeros((n, 2))
+    for j in range(n):
+        y0, y1 = max(0, iy[j] - radius), min(m_y, iy[j] + radius + 1)
+        x0, x1 = max(0, ix[j] - radius), min(m_x, ix[j] + radius + 1)
+        w = maps[j, y0:y1, x0:x1]
+        tot = w.sum()
+        if tot <= 0:
+            pos[j] = (ix[j], iy[j])
+            continue
+        gy, gx = np.mgrid[y0:y1, x0:x1]
+        pos[j] = ((w * gx).sum() / tot, (w * gy).sum() / tot)
+    del flat
+    return pos.reshape(shp + (2,)), peak.reshape(shp)
+
+
+def decode_heatmaps_modulated(hm, sigma):
+    """The card's `modulated_log_parabola` rule: `decode_heatmaps` on the DARK-modulated map
+    (`modulate_heatmaps`: blur of `sigma` cells), confidence = the raw channel's maximum."""
+    hm = np.asarray(hm, dtype=np.float64)
+    pos, _ = decode_heatmaps(modulate_heatmaps(hm, sigma))
+    return pos, hm.reshape(hm.shape[:-2] + (-1,)).max(axis=-1)
+
+
+def decode_by_rule(hm, decoding=None):
+    """Decodes by a card's `output.decoding` (None or absent: the per-axis log-parabola)."""
+    rule = (decoding or {}).get("rule", "log_parabola")
+    if rule == "log_parabola":
+        return decode_heatmaps(hm)
+    if rule == "modulated_log_parabola":
+        return decode_heatmaps_modulated(hm, float(decoding["sigma_cells"]))
+    raise ValueError(f"unknown decoding rule {rule!r}")

@@ -72,9 +72,27 @@ def test_target_decode_roundtrip_in_image_px():
         assert np.abs(back - uv).max() < 1e-3 * side / 32 + 1e-6, np.abs(back - uv).max()
 
 
+def test_dark_decode_subpixel():
+    """DARK (both stencils) recovers a sampled Gaussian's centre, also off the grid's axes and
+    with a second, weaker peak elsewhere in the map; local mean is biased towards the cell."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        hxy = rng.uniform(3.0, 28.0, (1, 2))
+        hm = geo.gaussian_targets(hxy, 32, 1.25)
+        far = (hxy + 12.0) % 26.0 + 3.0
+        hm = np.maximum(hm, 0.3 * geo.gaussian_targets(far, 32, 1.25))
+        for step in (1, 2):
+            pos, peak = geo.decode_heatmaps_dark(hm, 1.25, step)
+            assert np.abs(pos - hxy).max() < 0.03, (step, pos, hxy)
+            assert abs(peak[0] - hm.max()) < 1e-6
+    blur = geo.modulate_heatmaps(hm, 1.25)
+    assert abs(blur.max() - hm.max()) < 1e-9 and blur.shape == hm.shape
+
+
 if __name__ == "__main__":
     test_resample_matches_grid_sample_and_mapping()
     test_heatmap_mapping_roundtrip()
     test_decode_subpixel()
     test_target_decode_roundtrip_in_image_px()
+    test_dark_decode_subpixel()
     print("geometry tests passed")

@@ -56,6 +56,8 @@ def parse_args(argv=None):
                     help="extra loss weight of target pixels > 0.1 (0 = plain MSE)")
     ap.add_argument("--min-visib", type=float, default=0.05)
     ap.add_argument("--val-frac", type=float, default=0.1)
+    ap.add_argument("--val-scenes", default="",
+                    help="comma-separated scene ids to hold out for validation (default: --val-frac of the scenes, by the seed)")
     ap.add_argument("--val-max", type=int, default=800, help="val instances used per epoch")
     ap.add_argument("--threads", default="auto",
                     help="torch threads: 1, 2 or auto (every 250 steps time 4 steps with 1 and 4 with 2 "
@@ -137,7 +139,9 @@ class Validator:
         self.batch = args.batch
 
     @torch.no_grad()
-    def run(self, net, use_bf16):
+    def run(self, net, use_bf16, decode=geo.decode_heatmaps):
+        """`net`: the network (or any callable with eval()/train() mapping an NCHW batch to
+        heatmaps); `decode`: heatmaps (K x M x M) -> (positions K x 2, peaks K)."""
         net.eval()
         res = {}
         for mode in ("gt_box", "noisy_box"):
@@ -160,7 +164,7 @@ class Validator:
                 for n, (inst, uv, vis) in enumerate(chunk):
                     o = self.maker.objects[inst.obj_id]
                     h = hm[n, o.channel_start:o.channel_start + o.channel_count]
-                    pos, peak = geo.decode_heatmaps(h)
+                    pos, peak = decode(h)
                     ox, oy, side = crops[n]
                     pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
                     pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
@@ -325,7 +329,8 @@ def main(argv=None):
 
     objects, C, obj_src = D.load_objects(args.data)
     insts, skipped = D.index_split(args.data, args.split, {o.id for o in objects}, args.min_visib)
-    train, val, how = D.split_train_val(insts, args.val_frac, args.seed)
+    val_scenes = [int(v) for v in args.val_scenes.split(",") if v.strip()]
+    train, val, how = D.split_train_val(insts, args.val_frac, args.seed, val_scenes)
     print(f"data {args.data}/{args.split}: {len(insts)} instances ({len(train)} train, {len(val)} val = {how}); "
           f"skipped {skipped}; objects from {obj_src}; {C} channels", flush=True)
     if not train:

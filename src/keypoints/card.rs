@@ -64,6 +64,26 @@ pub struct OutputSpec {
     pub height: usize,
     /// Heatmap width, cells.
     pub width: usize,
+    /// How a heatmap channel becomes a keypoint (absent in a card: the per-axis log-parabola).
+    #[serde(default)]
+    pub decoding: Decoding,
+}
+
+/// The rule that turns one heatmap channel into a position and a confidence
+/// (`train/geometry.py` defines each; [`crate::keypoints::decode_channel`] runs them).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[serde(tag = "rule", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Decoding {
+    /// Argmax, then per axis a parabola through the log of the peak and its two neighbours.
+    #[default]
+    LogParabola,
+    /// DARK's distribution modulation first (a Gaussian blur of `sigma_cells`, zero border,
+    /// rescaled to the channel's maximum), then the log-parabola on the blurred map; the
+    /// confidence stays the raw channel's maximum.
+    ModulatedLogParabola {
+        /// Standard deviation of the blur, heatmap cells.
+        sigma_cells: f64,
+    },
 }
 
 /// The optional visible-mask head (`train/export_mask.py`): a second ONNX model on the
@@ -206,6 +226,13 @@ impl ModelCard {
         {
             return Err("zero input or heatmap size".into());
         }
+        if let Decoding::ModulatedLogParabola { sigma_cells } = self.output.decoding {
+            if !(sigma_cells.is_finite() && sigma_cells > 0.0 && sigma_cells <= 8.0) {
+                return Err(format!(
+                    "output.decoding.sigma_cells {sigma_cells} (must be in (0, 8] cells)"
+                ));
+            }
+        }
         if self.input.std.iter().any(|s| !(*s > 0.0)) {
             return Err("normalisation std must be > 0".into());
         }
@@ -264,5 +291,56 @@ impl ModelCard {
     /// The object with this BOP id.
     pub fn object_by_id(&self, id: u32) -> Option<&CardObject> {
         self.objects.iter().find(|o| o.id == id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The tiny fixture card with its `output:` line replaced, loaded from a temporary file.
+    fn load_with_output(output: &str, name: &str) -> Result<ModelCard, CardError> {
+        let fixture =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/keypoints/tiny.yaml");
+        let text = std::fs::read_to_string(fixture).unwrap();
+        let line = text.lines().find(|l| l.starts_with("output:")).unwrap();
+        let dir = std::env::temp_dir().join(format!("metapose-card-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("card.yaml");
+        std::fs::write(&path, text.replace(line, output)).unwrap();
+        let card = ModelCard::load(&path);
+        std::fs::remove_dir_all(&dir).unwrap();
+        card
+    }
+
+    #[test]
+    fn decoding_rule_is_read_and_checked() {
+        let base = "output: {name: heatmaps, layout: NCHW, dtype: float32, channels: 76, height: 32, width: 32";
+        let plain = load_with_output(&format!("{base}}}"), "plain").unwrap();
+        assert_eq!(
+            plain.output.decoding,
+            Decoding::LogParabola,
+            "absent = log-parabola"
+        );
+        let dark = load_with_output(
+            &format!("{base}, decoding: {{rule: modulated_log_parabola, sigma_cells: 1.25}}}}"),
+            "dark",
+        )
+        .unwrap();
+        assert_eq!(
+            dark.output.decoding,
+            Decoding::ModulatedLogParabola { sigma_cells: 1.25 }
+        );
+        for (bad, name) in [
+            (
+                "decoding: {rule: modulated_log_parabola, sigma_cells: 0}",
+                "zero",
+            ),
+            ("decoding: {rule: modulated_log_parabola}", "missing"),
+            ("decoding: {rule: soft_argmax}", "unknown"),
+        ] {
+            let e = load_with_output(&format!("{base}, {bad}}}"), name).unwrap_err();
+            assert!(e.to_string().contains("card.yaml"), "{e}");
+        }
     }
 }

@@ -1,8 +1,12 @@
-//! Heatmap decoding: argmax, then per axis a parabola through the log of the peak and its two
-//! neighbours (exact for a sampled Gaussian), offset clamped to ±0.5 cell and skipped at the
-//! border; confidence = the peak value. Identical to `train/geometry.py::decode_heatmaps`.
+//! Heatmap decoding (the card's [`Decoding`]): argmax, then per axis a parabola through the log
+//! of the peak and its two neighbours (exact for a sampled Gaussian), offset clamped to ±0.5
+//! cell and skipped at the border; optionally on a DARK-modulated (Gaussian-blurred) copy of the
+//! channel. Confidence = the raw channel's peak value. Identical to
+//! `train/geometry.py::decode_heatmaps` / `decode_heatmaps_modulated`.
 
 use nalgebra::Point2;
+
+use super::card::Decoding;
 
 /// The decoded peak of one heatmap channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -14,13 +18,9 @@ pub struct Peak {
 }
 
 #[inline]
-fn log_offset(lm: f32, c: f32, lp: f32) -> f64 {
+fn log_offset(lm: f64, c: f64, lp: f64) -> f64 {
     let eps = 1e-10f64;
-    let (lm, c, lp) = (
-        f64::from(lm).max(eps).ln(),
-        f64::from(c).max(eps).ln(),
-        f64::from(lp).max(eps).ln(),
-    );
+    let (lm, c, lp) = (lm.max(eps).ln(), c.max(eps).ln(), lp.max(eps).ln());
     let den = lm - 2.0 * c + lp;
     if den < 0.0 {
         (0.5 * (lm - lp) / den).clamp(-0.5, 0.5)
@@ -29,31 +29,140 @@ fn log_offset(lm: f32, c: f32, lp: f32) -> f64 {
     }
 }
 
-/// Decodes one `height × width` channel (row-major).
-pub fn decode_channel(hm: &[f32], width: usize, height: usize) -> Peak {
+/// Argmax (first maximum wins, as numpy's) and the per-axis log-parabola on `at(i)`, the value
+/// of row-major cell `i`.
+fn log_parabola(at: impl Fn(usize) -> f64, width: usize, height: usize) -> (Point2<f64>, f64) {
     let mut best = 0;
-    for (i, &v) in hm.iter().enumerate().take(width * height) {
-        // First maximum wins, as numpy's argmax.
-        if v > hm[best] {
+    let mut top = at(0);
+    for i in 1..width * height {
+        let v = at(i);
+        if v > top {
             best = i;
+            top = v;
         }
     }
     let (iy, ix) = (best / width, best % width);
-    let peak = hm[best];
     let dx = if ix > 0 && ix + 1 < width {
-        log_offset(hm[best - 1], peak, hm[best + 1])
+        log_offset(at(best - 1), top, at(best + 1))
     } else {
         0.0
     };
     let dy = if iy > 0 && iy + 1 < height {
-        log_offset(hm[best - width], peak, hm[best + width])
+        log_offset(at(best - width), top, at(best + width))
     } else {
         0.0
     };
+    (Point2::new(ix as f64 + dx, iy as f64 + dy), top)
+}
+
+/// Decodes one `height × width` channel (row-major) by the per-axis log-parabola.
+pub fn decode_channel(hm: &[f32], width: usize, height: usize) -> Peak {
+    let (position, top) = log_parabola(|i| f64::from(hm[i]), width, height);
     Peak {
-        position: Point2::new(ix as f64 + dx, iy as f64 + dy),
-        value: peak,
+        position,
+        value: top as f32,
     }
+}
+
+/// Reusable buffers of [`Decoder`] (one channel's blur), so that decoding allocates nothing
+/// per keypoint.
+#[derive(Debug, Clone, Default)]
+pub struct Decoder {
+    rule: Decoding,
+    kernel: Vec<f64>,
+    rows: Vec<f64>,
+    blurred: Vec<f64>,
+}
+
+impl Decoder {
+    /// A decoder for the card's rule.
+    pub fn new(rule: Decoding) -> Self {
+        let kernel = match rule {
+            Decoding::LogParabola => Vec::new(),
+            Decoding::ModulatedLogParabola { sigma_cells } => gaussian_kernel(sigma_cells),
+        };
+        Self {
+            rule,
+            kernel,
+            rows: Vec::new(),
+            blurred: Vec::new(),
+        }
+    }
+
+    /// Decodes one `height × width` channel (row-major) by the decoder's rule.
+    pub fn decode(&mut self, hm: &[f32], width: usize, height: usize) -> Peak {
+        match self.rule {
+            Decoding::LogParabola => decode_channel(hm, width, height),
+            Decoding::ModulatedLogParabola { .. } => {
+                let raw_max = hm[..width * height]
+                    .iter()
+                    .fold(f32::NEG_INFINITY, |a, &b| a.max(b));
+                self.modulate(hm, width, height, f64::from(raw_max));
+                let blurred = &self.blurred;
+                let (position, _) = log_parabola(|i| blurred[i], width, height);
+                Peak {
+                    position,
+                    value: raw_max,
+                }
+            }
+        }
+    }
+
+    /// DARK's modulation into `self.blurred`: negative values to 0, separable Gaussian blur with
+    /// a zero border, rescaled so that its maximum is `raw_max` (all zeros stay zeros).
+    fn modulate(&mut self, hm: &[f32], width: usize, height: usize, raw_max: f64) {
+        let r = self.kernel.len() / 2;
+        let k = &self.kernel;
+        self.rows.clear();
+        self.rows.resize(width * height, 0.0);
+        for y in 0..height {
+            let row = &hm[y * width..(y + 1) * width];
+            for x in 0..width {
+                let mut acc = 0.0;
+                for (t, &w) in k.iter().enumerate() {
+                    let xs = x + t;
+                    if xs >= r && xs - r < width {
+                        acc += w * f64::from(row[xs - r]).max(0.0);
+                    }
+                }
+                self.rows[y * width + x] = acc;
+            }
+        }
+        self.blurred.clear();
+        self.blurred.resize(width * height, 0.0);
+        let mut top = 0.0f64;
+        for y in 0..height {
+            for x in 0..width {
+                let mut acc = 0.0;
+                for (t, &w) in k.iter().enumerate() {
+                    let ys = y + t;
+                    if ys >= r && ys - r < height {
+                        acc += w * self.rows[(ys - r) * width + x];
+                    }
+                }
+                self.blurred[y * width + x] = acc;
+                top = top.max(acc);
+            }
+        }
+        let scale = if top > 0.0 {
+            raw_max.max(0.0) / top
+        } else {
+            0.0
+        };
+        for v in &mut self.blurred {
+            *v *= scale;
+        }
+    }
+}
+
+/// Normalised Gaussian taps of radius ⌈3σ⌉ (σ in cells).
+fn gaussian_kernel(sigma: f64) -> Vec<f64> {
+    let r = (3.0 * sigma).ceil() as i64;
+    let taps: Vec<f64> = (-r..=r)
+        .map(|x| (-0.5 * (x as f64 / sigma).powi(2)).exp())
+        .collect();
+    let sum: f64 = taps.iter().sum();
+    taps.into_iter().map(|t| t / sum).collect()
 }
 
 #[cfg(test)]
@@ -80,7 +189,45 @@ mod tests {
         assert_eq!(p.position.y, 7.0);
     }
 
+    #[test]
+    fn modulated_rule_keeps_the_raw_peak_and_finds_the_stronger_blob() {
+        // A narrow spike (one cell, value 1.0) beside a broad blob (peak 0.9): the raw argmax is
+        // the spike; after the blur the blob's mass wins. The confidence stays the raw maximum.
+        let mut hm = gaussian(32, 20.3, 10.6, 1.5);
+        for v in &mut hm {
+            *v *= 0.9;
+        }
+        hm[5 * 32 + 5] = 1.0;
+        let plain = decode_channel(&hm, 32, 32);
+        assert_eq!((plain.position.x, plain.position.y), (5.0, 5.0));
+        let mut d = Decoder::new(Decoding::ModulatedLogParabola { sigma_cells: 1.25 });
+        let p = d.decode(&hm, 32, 32);
+        assert_eq!(p.value, 1.0);
+        assert!(
+            (p.position.x - 20.3).abs() < 0.01 && (p.position.y - 10.6).abs() < 0.01,
+            "{p:?}"
+        );
+        // The plain rule through a Decoder is decode_channel.
+        assert_eq!(
+            Decoder::new(Decoding::LogParabola).decode(&hm, 32, 32),
+            plain
+        );
+        // An all-zero channel decodes to cell 0 with confidence 0 (no NaN).
+        let z = d.decode(&vec![0.0; 1024], 32, 32);
+        assert_eq!((z.position.x, z.position.y, z.value), (0.0, 0.0, 0.0));
+    }
+
     proptest! {
+        /// The modulated rule recovers a Gaussian's sub-cell centre too (the blur of a sampled
+        /// Gaussian is a Gaussian up to the kernel's truncation at 3σ), away from the border.
+        #[test]
+        fn modulated_rule_recovers_subpixel_gaussian(cx in 4.0f64..27.0, cy in 4.0f64..27.0, sigma in 1.0f64..2.0) {
+            let hm = gaussian(32, cx, cy, sigma);
+            let p = Decoder::new(Decoding::ModulatedLogParabola { sigma_cells: 1.25 }).decode(&hm, 32, 32);
+            prop_assert!((p.position.x - cx).abs() <= 0.01 && (p.position.y - cy).abs() <= 0.01,
+                "({cx}, {cy}) → {:?}", p.position);
+        }
+
         /// A synthetic Gaussian at a known sub-pixel position is recovered to ≤ 0.0025 cell, i.e.
         /// ≤ 0.05 image px even for a crop as wide as a 640 px image on 32 cells (the
         /// refinement is exact for a sampled Gaussian up to f32 rounding).

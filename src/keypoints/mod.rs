@@ -10,9 +10,9 @@ pub mod model;
 #[cfg(feature = "onnx")]
 pub mod network;
 
-pub use card::{CardError, CardObject, ModelCard, ModelExtent};
+pub use card::{CardError, CardObject, Decoding, ModelCard, ModelExtent};
 pub use crop::{CropError, CropWindow, RgbView};
-pub use decode::{decode_channel, Peak};
+pub use decode::{decode_channel, Decoder, Peak};
 pub use model::{CropRequest, KeypointModel, KeypointPrediction, NetworkError};
 #[cfg(feature = "onnx")]
 pub use network::KeypointNetwork;

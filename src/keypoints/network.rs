@@ -10,7 +10,7 @@ use ort::value::TensorRef;
 
 use super::card::{MaskOutputSpec, ModelCard};
 use super::crop::{resample_normalised, CropWindow, RgbView};
-use super::decode::decode_channel;
+use super::decode::Decoder;
 use super::model::{CropRequest, KeypointModel, KeypointPrediction, NetworkError};
 
 impl<T> From<ort::Error<T>> for NetworkError {
@@ -69,6 +69,8 @@ pub struct KeypointNetwork {
     masks: Option<MaskHead>,
     /// Time of the mask head in the last [`KeypointNetwork::predict_with_masks`], µs.
     last_mask_head_us: f64,
+    /// The card's heatmap decoding rule, with its buffers.
+    decoder: Decoder,
 }
 
 /// The visible-mask head: its own small session on the features the heatmap head reads (a
@@ -268,6 +270,7 @@ impl KeypointNetwork {
             )?),
         };
         Ok(Self {
+            decoder: Decoder::new(card.output.decoding),
             session,
             card,
             input: Vec::new(),
@@ -336,6 +339,7 @@ impl KeypointNetwork {
         );
         let cell = m_h * m_w;
         let objects = &self.card.objects;
+        let decoder = &mut self.decoder;
         let mut preds = Vec::with_capacity(requests.len());
         let result = run_batch(
             &mut self.session,
@@ -351,7 +355,7 @@ impl KeypointNetwork {
                     let mut conf = Vec::with_capacity(obj.channel_count);
                     for k in 0..obj.channel_count {
                         let off = (b * c_total + obj.channel_start + k) * cell;
-                        let peak = decode_channel(&data[off..off + cell], m_w, m_h);
+                        let peak = decoder.decode(&data[off..off + cell], m_w, m_h);
                         // Square heatmaps: M is the grid size along both axes.
                         kps.push(win.grid_to_image(peak.position, m_w));
                         conf.push(f64::from(peak.value));

@@ -88,6 +88,7 @@ fn card() -> ModelCard {
             channels: K,
             height: 32,
             width: 32,
+            decoding: Default::default(),
         },
         crop: CropSpec { factor: 1.25 },
         objects: vec![CardObject {
