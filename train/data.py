@@ -113,11 +113,17 @@ def index_split(root, split, obj_ids, min_visib=0.05, min_box_px=4):
     return out, skipped
 
 
-def split_train_val(instances, val_frac, seed):
-    """Hold out whole scenes (>= 5 scenes) or else whole images, chosen with the seed."""
+def split_train_val(instances, val_frac, seed, val_scenes=None):
+    """Hold out whole scenes (>= 5 scenes) or else whole images, chosen with the seed; or
+    exactly the scenes `val_scenes` (ids), so that runs on a grown split validate on the same
+    scenes as runs on its first part."""
     scenes = sorted({i.scene_id for i in instances})
     rng = np.random.default_rng([seed, 7])
-    if len(scenes) >= 5:
+    if val_scenes:
+        val_keys = set(int(v) for v in val_scenes)
+        is_val = [i.scene_id in val_keys for i in instances]
+        how = f"scenes {sorted(val_keys)} (given)"
+    elif len(scenes) >= 5:
         n_val = max(1, int(round(val_frac * len(scenes))))
         val_keys = set(rng.choice(scenes, size=n_val, replace=False).tolist())
         is_val = [i.scene_id in val_keys for i in instances]
