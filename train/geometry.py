@@ -216,8 +216,7 @@ def decode_heatmaps_local_mean(hm, radius=1):
     m_y, m_x = hm.shape[-2:]
     maps = np.maximum(hm.reshape(-1, m_y, m_x), 0.0)
     n = maps.shape[0]
-    flat = maps.reshape(n, -1)
-    idx = np.asarray(hm.reshape(n, -1).argmax(axis=1))
+    idx = hm.reshape(n, -1).argmax(axis=1)
     peak = hm.reshape(n, -1)[np.arange(n), idx]
     iy, ix = np.divmod(idx, m_x)
     pos = np.zeros((n, 2))
@@ -231,7 +230,6 @@ def decode_heatmaps_local_mean(hm, radius=1):
             continue
         gy, gx = np.mgrid[y0:y1, x0:x1]
         pos[j] = ((w * gx).sum() / tot, (w * gy).sum() / tot)
-    del flat
     return pos.reshape(shp + (2,)), peak.reshape(shp)
 
 

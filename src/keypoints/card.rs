@@ -70,7 +70,7 @@ pub struct OutputSpec {
 }
 
 /// The rule that turns one heatmap channel into a position and a confidence
-/// (`train/geometry.py` defines each; [`crate::keypoints::decode_channel`] runs them).
+/// (`train/geometry.py` defines each; [`crate::keypoints::Decoder`] runs them).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
 #[serde(tag = "rule", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Decoding {
@@ -299,47 +299,40 @@ mod tests {
     use super::*;
 
     /// The tiny fixture card with its `output:` line replaced, loaded from a temporary file.
-    fn load_with_output(output: &str, name: &str) -> Result<ModelCard, CardError> {
+    fn load_with_output(output: &str) -> Result<ModelCard, CardError> {
         let fixture =
             Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/keypoints/tiny.yaml");
         let text = std::fs::read_to_string(fixture).unwrap();
         let line = text.lines().find(|l| l.starts_with("output:")).unwrap();
-        let dir = std::env::temp_dir().join(format!("metapose-card-{}-{name}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("card.yaml");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("card.yaml");
         std::fs::write(&path, text.replace(line, output)).unwrap();
-        let card = ModelCard::load(&path);
-        std::fs::remove_dir_all(&dir).unwrap();
-        card
+        ModelCard::load(&path)
     }
 
     #[test]
     fn decoding_rule_is_read_and_checked() {
         let base = "output: {name: heatmaps, layout: NCHW, dtype: float32, channels: 76, height: 32, width: 32";
-        let plain = load_with_output(&format!("{base}}}"), "plain").unwrap();
+        let plain = load_with_output(&format!("{base}}}")).unwrap();
         assert_eq!(
             plain.output.decoding,
             Decoding::LogParabola,
             "absent = log-parabola"
         );
-        let dark = load_with_output(
-            &format!("{base}, decoding: {{rule: modulated_log_parabola, sigma_cells: 1.25}}}}"),
-            "dark",
-        )
+        let dark = load_with_output(&format!(
+            "{base}, decoding: {{rule: modulated_log_parabola, sigma_cells: 1.25}}}}"
+        ))
         .unwrap();
         assert_eq!(
             dark.output.decoding,
             Decoding::ModulatedLogParabola { sigma_cells: 1.25 }
         );
-        for (bad, name) in [
-            (
-                "decoding: {rule: modulated_log_parabola, sigma_cells: 0}",
-                "zero",
-            ),
-            ("decoding: {rule: modulated_log_parabola}", "missing"),
-            ("decoding: {rule: soft_argmax}", "unknown"),
+        for bad in [
+            "decoding: {rule: modulated_log_parabola, sigma_cells: 0}",
+            "decoding: {rule: modulated_log_parabola}",
+            "decoding: {rule: soft_argmax}",
         ] {
-            let e = load_with_output(&format!("{base}, {bad}}}"), name).unwrap_err();
+            let e = load_with_output(&format!("{base}, {bad}}}")).unwrap_err();
             assert!(e.to_string().contains("card.yaml"), "{e}");
         }
     }

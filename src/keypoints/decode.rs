@@ -109,41 +109,21 @@ impl Decoder {
     }
 
     /// DARK's modulation into `self.blurred`: negative values to 0, separable Gaussian blur with
-    /// a zero border, rescaled so that its maximum is `raw_max` (all zeros stay zeros).
+    /// a zero border (along rows, then columns), rescaled so that its maximum is `raw_max` (all
+    /// zeros stay zeros).
     fn modulate(&mut self, hm: &[f32], width: usize, height: usize, raw_max: f64) {
-        let r = self.kernel.len() / 2;
         let k = &self.kernel;
-        self.rows.clear();
-        self.rows.resize(width * height, 0.0);
-        for y in 0..height {
-            let row = &hm[y * width..(y + 1) * width];
-            for x in 0..width {
-                let mut acc = 0.0;
-                for (t, &w) in k.iter().enumerate() {
-                    let xs = x + t;
-                    if xs >= r && xs - r < width {
-                        acc += w * f64::from(row[xs - r]).max(0.0);
-                    }
-                }
-                self.rows[y * width + x] = acc;
-            }
-        }
-        self.blurred.clear();
-        self.blurred.resize(width * height, 0.0);
-        let mut top = 0.0f64;
-        for y in 0..height {
-            for x in 0..width {
-                let mut acc = 0.0;
-                for (t, &w) in k.iter().enumerate() {
-                    let ys = y + t;
-                    if ys >= r && ys - r < height {
-                        acc += w * self.rows[(ys - r) * width + x];
-                    }
-                }
-                self.blurred[y * width + x] = acc;
-                top = top.max(acc);
-            }
-        }
+        blur_pass(
+            k,
+            |i| f64::from(hm[i]).max(0.0),
+            &mut self.rows,
+            width,
+            height,
+            1,
+        );
+        let rows = &self.rows;
+        blur_pass(k, |i| rows[i], &mut self.blurred, width, height, width);
+        let top = self.blurred.iter().fold(0.0f64, |a, &b| a.max(b));
         let scale = if top > 0.0 {
             raw_max.max(0.0) / top
         } else {
@@ -152,6 +132,33 @@ impl Decoder {
         for v in &mut self.blurred {
             *v *= scale;
         }
+    }
+}
+
+/// One pass of a separable blur over a `height × width` row-major grid into `dst`: `stride` 1
+/// along rows, `width` along columns; taps outside the grid read 0.
+fn blur_pass(
+    kernel: &[f64],
+    at: impl Fn(usize) -> f64,
+    dst: &mut Vec<f64>,
+    width: usize,
+    height: usize,
+    stride: usize,
+) {
+    let r = kernel.len() / 2;
+    let len = if stride == 1 { width } else { height };
+    dst.clear();
+    dst.resize(width * height, 0.0);
+    for (i, out) in dst.iter_mut().enumerate() {
+        let pos = if stride == 1 { i % width } else { i / width };
+        let mut acc = 0.0;
+        for (t, &w) in kernel.iter().enumerate() {
+            let c = pos + t;
+            if c >= r && c - r < len {
+                acc += w * at(i + (c - r) * stride - pos * stride);
+            }
+        }
+        *out = acc;
     }
 }
 
