@@ -394,3 +394,82 @@ fn shipped_card_carries_each_objects_model_box() {
         }
     }
 }
+
+/// The offset rule end to end: a tiny model with an offset output (values beyond the card's
+/// 2-cell clamp) decodes through ort to the keypoints Python's `geometry.decode_by_rule` gives
+/// on onnxruntime's outputs for the same input; the offsets move positions further than the
+/// log-parabola's half cell could.
+#[test]
+fn offset_rule_gives_pythons_keypoints() {
+    let card_path = fixture_dir().join("tiny_offsets.yaml");
+    let mut net = KeypointNetwork::load(&card_path, 2).expect("the offsets fixture loads");
+    let c = net.card().clone();
+    assert_eq!(c.output.decoding, Decoding::Offsets { radius_cells: 2.0 });
+    let (n, m) = (c.input.width, c.output.width);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+    let (iw, ih) = (160usize, 120usize);
+    let data: Vec<u8> = (0..iw * ih * 3).map(|_| rng.random()).collect();
+    let view = RgbView {
+        width: iw,
+        height: ih,
+        stride: 3 * iw,
+        data: &data,
+    };
+    let b = [20.5, 15.0, 90.0, 70.0];
+    let win = CropWindow::from_box(b, c.crop.factor, iw, ih).unwrap();
+    let mut input = vec![0.0f32; 3 * n * n];
+    metapose::keypoints::crop::resample_normalised(
+        &view,
+        &win,
+        n,
+        c.input.mean,
+        c.input.std,
+        &mut input,
+    );
+    let requests: Vec<CropRequest> = (0..c.objects.len())
+        .map(|object| CropRequest { object, bbox_px: b })
+        .collect();
+    let preds = net.predict(&view, &requests).unwrap();
+    let heatmaps = net.run_raw(&input, 1).unwrap();
+    let req = json!({"shape": [1, 3, n, n], "data": input});
+    let out: Value = serde_json::from_str(&common::python_peer(
+        "onnx_peer.py",
+        &["decode", card_path.to_str().unwrap()],
+        req.to_string().as_bytes(),
+    ))
+    .unwrap();
+    let (mut compared, mut beyond_half_cell, mut worst, mut worst_s) = (0, 0, 0.0f64, 0.0f64);
+    for (o, pred) in c.objects.iter().zip(&preds) {
+        for k in 0..o.channel_count {
+            let ch = o.channel_start + k;
+            // A near-tie of the argmax may fall either way between two runtimes: skip it.
+            if out["gaps"][0][ch].as_f64().unwrap() < 1e-4 {
+                continue;
+            }
+            let p = &out["positions"][0][ch];
+            let g = nalgebra::Point2::new(p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+            worst = worst.max((pred.keypoints_px[k] - win.grid_to_image(g, m)).norm());
+            worst_s =
+                worst_s.max((pred.confidences[k] - out["peaks"][0][ch].as_f64().unwrap()).abs());
+            let lp =
+                metapose::keypoints::decode_channel(&heatmaps[ch * m * m..(ch + 1) * m * m], m, m);
+            if (lp.position - g).amax() > 0.5 + 1e-6 {
+                beyond_half_cell += 1;
+            }
+            compared += 1;
+        }
+    }
+    println!(
+        "offset rule: {compared} channels compared, max |Rust − Python| {worst:.2e} px, \
+         confidence {worst_s:.2e}; {beyond_half_cell} moved > 0.5 cell from the log-parabola"
+    );
+    assert!(
+        compared >= 60,
+        "only {compared} channels without a near-tie"
+    );
+    assert!(worst <= 1e-3 && worst_s <= 1e-4, "{worst} px, {worst_s}");
+    assert!(
+        beyond_half_cell >= 10,
+        "the offsets were not used ({beyond_half_cell})"
+    );
+}

@@ -321,25 +321,29 @@ class CropMaker:
         return normalise(crop), tgt, o.channel_start, (ox, oy, side), uv
 
     def batch_compact(self, insts, rng, augment=True):
-        """Inputs B x 3 x N x N, per-sample targets B x Kmax x M x M and their channels
-        B x Kmax (-1 = padding); expand with `expand_targets`."""
+        """Inputs B x 3 x N x N, per-sample targets B x Kmax x M x M, their channels B x Kmax
+        (-1 = padding; expand with `expand_targets`) and the keypoints' continuous heatmap
+        positions B x Kmax x 2 (hx, hy; the offset head's targets)."""
         B = len(insts)
         kmax = max(o.channel_count for o in self.objects.values())
         x = np.empty((B, 3, self.N, self.N), np.float32)
         g = np.zeros((B, kmax, self.M, self.M), np.float32)
         chan = np.full((B, kmax), -1, np.int64)
+        pos = np.zeros((B, kmax, 2), np.float32)
         for b, inst in enumerate(insts):
             # occluder texture source: the image of a random instance of the same batch
             # (deterministic in the batch RNG, so a resumed run draws the same crops)
             donor = self.cache.get(insts[int(rng.integers(B))].rgb_path) if augment else None
-            xi, ti, c0, _, _ = self.make(inst, rng, augment, donor)
+            xi, ti, c0, (ox, oy, side), uv = self.make(inst, rng, augment, donor)
             x[b] = xi
             g[b, :len(ti)] = ti
             chan[b, :len(ti)] = np.arange(c0, c0 + len(ti))
-        return x, g, chan
+            pos[b, :len(ti), 0] = geo.image_to_grid(uv[:, 0], ox, side, self.M)
+            pos[b, :len(ti), 1] = geo.image_to_grid(uv[:, 1], oy, side, self.M)
+        return x, g, chan, pos
 
     def batch(self, insts, rng, augment=True):
-        x, g, chan = self.batch_compact(insts, rng, augment)
+        x, g, chan, _ = self.batch_compact(insts, rng, augment)
         y, mask = expand_targets(g, chan, self.C)
         return x, y, mask
 

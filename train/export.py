@@ -43,7 +43,7 @@ def load_net(ckpt_path):
     a = ck["args"]
     net = build_network(a.get("arch", "hourglass"), ck["channels"], stacks=a["stacks"], ch=a["channels"],
                         stem=a.get("stem", "light"), stride=a["input_size"] // a["heatmap_size"],
-                        pretrained=False)
+                        pretrained=False, offsets=a.get("offset_head", False))
     net.load_state_dict(ck["model"])
     net.eval()
     return net, ck
@@ -59,13 +59,19 @@ def architecture_text(a, M, cfg):
             "graph outputs the last stack")
 
 
+def output_names(net):
+    """The graph's outputs: the heatmaps, and the offsets of a network with an offset head."""
+    return ["heatmaps", "offsets"] if getattr(net, "offset", None) is not None else ["heatmaps"]
+
+
 def export_onnx(net, path, input_size):
     wrapper = ExportWrapper(net).eval()
     x = torch.randn(2, 3, input_size, input_size)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    names = output_names(net)
     torch.onnx.export(wrapper, (x,), path, dynamo=False, opset_version=17,
-                      input_names=["input"], output_names=["heatmaps"],
-                      dynamic_axes={"input": {0: "batch"}, "heatmaps": {0: "batch"}},
+                      input_names=["input"], output_names=names,
+                      dynamic_axes={"input": {0: "batch"}, **{n: {0: "batch"} for n in names}},
                       do_constant_folding=True)
     return wrapper
 
@@ -80,16 +86,19 @@ def check_onnx(wrapper, path, input_size, channels, heatmap_size, seed=0):
     so.intra_op_num_threads = 2
     sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
     inp, out = sess.get_inputs()[0], sess.get_outputs()[0]
-    assert inp.name == "input" and out.name == "heatmaps", (inp.name, out.name)
+    names = output_names(wrapper.net)
+    assert inp.name == "input" and [o.name for o in sess.get_outputs()] == names, (inp.name, out.name)
     g = torch.Generator().manual_seed(seed)
     worst = 0.0
     for b in (1, 3, 8):
         x = torch.randn(b, 3, input_size, input_size, generator=g)
         with torch.no_grad():
-            ref = wrapper(x).numpy()
-        got = sess.run(["heatmaps"], {"input": x.numpy()})[0]
-        assert got.shape == (b, channels, heatmap_size, heatmap_size), got.shape
-        worst = max(worst, float(np.abs(got - ref).max()))
+            ref = wrapper(x)
+        ref = [r.numpy() for r in ref] if isinstance(ref, tuple) else [ref.numpy()]
+        got = sess.run(names, {"input": x.numpy()})
+        for n, (r, o) in enumerate(zip(ref, got)):
+            assert o.shape == (b, (n + 1) * channels, heatmap_size, heatmap_size), o.shape
+            worst = max(worst, float(np.abs(o - r).max()))
     size = os.path.getsize(path)
     return {"max_abs_diff_vs_torch": worst, "bytes": size,
             "input_shape": [d if isinstance(d, int) else str(d) for d in inp.shape],
@@ -130,10 +139,12 @@ def model_extent(info, obj_id):
             "size": [float(m["size_x"]), float(m["size_y"]), float(m["size_z"])]}
 
 
-def decoding_section(rule, sigma):
+def decoding_section(rule, sigma, radius=None):
     """The card's `output.decoding` (the rules of geometry.decode_by_rule)."""
     if rule == "modulated_log_parabola":
         return {"rule": rule, "sigma_cells": float(sigma)}
+    if rule == "offsets":
+        return {"rule": rule, "radius_cells": float(radius)}
     return {"rule": "log_parabola"}
 
 
@@ -167,7 +178,8 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
             "target": f"Gaussian exp(-d^2 / (2 sigma^2)), sigma = {a['sigma']} heatmap cells, peak 1, "
                       "centred on the keypoint's projection at the GT pose (all keypoints, occluded and "
                       "off-crop ones too)",
-            "decoding": decoding_section(decoding, a["sigma"]),
+            "decoding": decoding_section(decoding, a["sigma"], a.get("offset_radius")),
+            **({"offsets": {"name": "offsets"}} if a.get("offset_head") else {}),
         },
         "crop": crop_section(N, M),
         "decode_used_for_metrics": "argmax cell, then per axis a parabola through log(max(h, 1e-10)) at "
@@ -220,13 +232,17 @@ def main(argv=None):
     ap.add_argument("--synth-command", default="")
     ap.add_argument("--data-note", default="")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--decoding", default="log_parabola", choices=["log_parabola", "modulated_log_parabola"],
-                    help="the card's heatmap decoding rule (modulated: DARK's blur of the training sigma first)")
+    ap.add_argument("--decoding", default="log_parabola",
+                    choices=["log_parabola", "modulated_log_parabola", "offsets"],
+                    help="the card's heatmap decoding rule (modulated: DARK's blur of the training sigma first; "
+                         "offsets: the argmax cell plus the offset head's vector, for a network with one)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     ck_path = args.ckpt if os.path.exists(args.ckpt) else os.path.join(args.run, f"{args.ckpt}.pt")
     net, ck = load_net(ck_path)
     a = ck["args"]
+    if args.decoding == "offsets" and not a.get("offset_head"):
+        sys.exit("--decoding offsets needs a network trained with --offset-head")
     objects, C, obj_src = D.load_objects(a["data"])
     assert C == ck["channels"], (C, ck["channels"])
     wrapper = export_onnx(net, args.onnx, a["input_size"])

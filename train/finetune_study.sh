@@ -7,6 +7,8 @@
 #   ft192          192x192 crops, 48x48 heatmaps (sigma 1.875 cells = the same Gaussian in px)
 #   ft128-data     3x the training images: the 200 train scenes plus scenes 200-599 of the same
 #                  synth seed (DATA600, made by SYNTH600), the same held-out val scenes
+#   ft128-offsets  ft128-data's data plus an offset head (3x3 conv, ReLU, 1x1: (dx, dy) per keypoint at each cell,
+#                  L1 within 2 cells of the keypoint, weight 0.01, zero-initialised)
 #   train/finetune_study.sh ft128-control [ft128-data ...]     # train, foreground, one after the other
 #   THREADS=1 train/finetune_study.sh ft128-data &             # two arms side by side, 1 thread each
 #   EVAL=1 train/finetune_study.sh ft128-control ...           # export best.pt, `metapose eval --split val`
@@ -32,6 +34,7 @@ declare -A ARMS=(
   [ft128-control]="--data $DATA"
   [ft192]="--data $DATA --input-size 192 --heatmap-size 48 --sigma 1.875"
   [ft128-data]="--data $DATA600"
+  [ft128-offsets]="--data $DATA600 --offset-head --offset-weight 0.01 --offset-radius 2"
 )
 METAPOSE=${METAPOSE:-target/release/metapose}
 # shellcheck disable=SC1091
@@ -56,7 +59,9 @@ for rule in ("log_parabola", "modulated_log_parabola"):
 for arm in "$@"; do
   [ -n "${ARMS[$arm]:-}" ] || { echo "unknown arm $arm (${!ARMS[*]})"; exit 1; }
   if [ -n "${EVAL:-}" ]; then evaluate "$arm"; continue; fi
-  if [ "$arm" = ft128-data ] && [ ! -d "$DATA600/train/000599" ]; then echo "no $DATA600: $SYNTH600"; exit 1; fi
+  case " ${ARMS[$arm]} " in
+    *" --data $DATA600 "*) [ -d "$DATA600/train/000599" ] || { echo "no $DATA600: $SYNTH600"; exit 1; } ;;
+  esac
   resume=""
   [ -f "train/runs/$arm/last.pt" ] && resume="--resume"
   mkdir -p train/logs

@@ -241,9 +241,43 @@ def decode_heatmaps_modulated(hm, sigma):
     return pos, hm.reshape(hm.shape[:-2] + (-1,)).max(axis=-1)
 
 
-def decode_by_rule(hm, decoding=None):
-    """Decodes by a card's `output.decoding` (None or absent: the per-axis log-parabola)."""
+def decode_heatmaps_offsets(hm, off, sigma=0.0, radius=2.0):
+    """The card's `offset` rule: the argmax cell of each channel (of the DARK-modulated map when
+    `sigma` > 0) plus the offset head's vector at that cell, clamped to +-`radius` cells per
+    axis; confidence = the raw channel's maximum.
+
+    hm: (..., M, M); off: (..., 2, M, M), (dx, dy) in cells from the cell centre to the keypoint.
+    Returns (pos (..., 2) as (hx, hy) continuous heatmap coordinates, peak (...,))."""
+    hm = np.asarray(hm, dtype=np.float64)
+    off = np.asarray(off, dtype=np.float64)
+    shp = hm.shape[:-2]
+    m_y, m_x = hm.shape[-2:]
+    src = modulate_heatmaps(hm, sigma) if sigma > 0 else hm
+    iy, ix = np.divmod(src.reshape(-1, m_y * m_x).argmax(axis=1), m_x)
+    o = off.reshape(-1, 2, m_y, m_x)
+    k = np.arange(o.shape[0])
+    dx = np.clip(o[k, 0, iy, ix], -radius, radius)
+    dy = np.clip(o[k, 1, iy, ix], -radius, radius)
+    pos = np.stack([ix + dx, iy + dy], axis=1)
+    return pos.reshape(shp + (2,)), hm.reshape(-1, m_y * m_x).max(axis=1).reshape(shp)
+
+
+def offset_targets(hxy, m, radius):
+    """Offset-head targets for continuous heatmap positions hxy (K x 2): the vector from every
+    cell centre to the keypoint (K x 2 x m x m, cells) and the supervised cells (K x m x m
+    bool: within `radius` cells of the keypoint)."""
+    g = np.arange(m, dtype=np.float64)
+    tx = np.broadcast_to(hxy[:, 0, None, None] - g[None, None, :], (len(hxy), m, m))
+    ty = np.broadcast_to(hxy[:, 1, None, None] - g[None, :, None], (len(hxy), m, m))
+    return np.stack([tx, ty], axis=1), tx ** 2 + ty ** 2 <= radius ** 2
+
+
+def decode_by_rule(hm, decoding=None, offsets=None):
+    """Decodes by a card's `output.decoding` (None or absent: the per-axis log-parabola);
+    `offsets` (..., 2, M, M): the offset head's output, which the `offsets` rule reads."""
     rule = (decoding or {}).get("rule", "log_parabola")
+    if rule == "offsets":
+        return decode_heatmaps_offsets(hm, offsets, radius=float(decoding["radius_cells"]))
     if rule == "log_parabola":
         return decode_heatmaps(hm)
     if rule == "modulated_log_parabola":

@@ -10,7 +10,10 @@
 # committed checkpoint, which has no optimiser moments (they restart from zero).
 # On a GPU machine the same script runs unchanged (train.py trains on CUDA when a GPU is at hand;
 # checkpoints load on either).
-# Data: the 200-scene train split of /tmp/testbed (docs/testbed.md), remade by SYNTH_CMD.
+# Data: the train split of DATA with SCENES scenes (default the 200 of /tmp/testbed,
+# docs/testbed.md), remade by SYNTH_CMD; scene k is the same bytes whatever SCENES is, so a
+# 600-scene DATA holds the 200-scene split's scenes first:
+#   NAME=long600-lite0-fpn DATA=/tmp/testbed600 SCENES=600 EPOCHS=200 train/long.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-/work/trainvenv/bin/python}
@@ -21,11 +24,14 @@ EPOCHS=${EPOCHS:-60}
 SPE=${SPE:-10000}
 STINT_MINUTES=${STINT_MINUTES:-60}
 RECIPE=${RECIPE:-"--arch lite0-fpn --lr 1e-3 --backbone-lr 2e-4"}
-SYNTH_CMD="metapose synth --out /tmp/testbed --split train --scenes 200 --images-per-scene 25 --seed 2000 --models models"
+SCENES=${SCENES:-200}
+SYNTH_CMD="metapose synth --out $DATA --split train --scenes $SCENES --images-per-scene 25 --seed 2000 --models models"
 CKPT=train/checkpoints/$NAME-last.pt
 METRICS=train/checkpoints/$NAME-metrics.jsonl
 export OMP_WAIT_POLICY=PASSIVE
 [ -d "$DATA/train" ] || { echo "no $DATA/train: run $SYNTH_CMD"; exit 1; }
+have=$(find -L "$DATA/train" -mindepth 1 -maxdepth 1 -type d | wc -l)
+[ "$have" -ge "$SCENES" ] || { echo "$DATA/train has $have scenes, not $SCENES: run $SYNTH_CMD"; exit 1; }
 mkdir -p "$RUN" train/logs
 resume=""
 if [ -f "$RUN/last.pt" ]; then

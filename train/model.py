@@ -102,7 +102,8 @@ class MaskHead(nn.Module):
 
 class ExportWrapper(nn.Module):
     """What goes into the ONNX file: normalised NCHW float32 input -> last stack's heatmaps
-    (and, with a mask head, per-object visible-mask probabilities on the heatmap grid)."""
+    (and, with a mask head, per-object visible-mask probabilities on the heatmap grid, or, for a
+    network with an offset head, its offsets)."""
 
     def __init__(self, net, mask_head=None):
         super().__init__()
@@ -111,6 +112,8 @@ class ExportWrapper(nn.Module):
 
     def forward(self, x):
         if self.mask_head is None:
+            if getattr(self.net, "offset", None) is not None:
+                return self.net.forward_with_offsets(x)
             return self.net(x, all_stacks=False)
         h, f = self.net.forward_with_features(x)
         return h, torch.sigmoid(self.mask_head(f))
@@ -129,7 +132,7 @@ class LiteFPN(nn.Module):
 
     TAPS = {2: 0, 4: 2, 8: 4, 16: 10, 32: 15}  # stride -> index of the last block at it
 
-    def __init__(self, out_channels, ch=96, stride=4, pretrained=True):
+    def __init__(self, out_channels, ch=96, stride=4, pretrained=True, offsets=False):
         super().__init__()
         import efficientnet_lite_pytorch as E
         if pretrained:
@@ -148,6 +151,16 @@ class LiteFPN(nn.Module):
             nn.Conv2d(ch, ch, 3, padding=1, bias=False), nn.BatchNorm2d(ch), nn.ReLU(inplace=True),
             nn.Conv2d(ch, ch, 3, padding=1, bias=False), nn.BatchNorm2d(ch), nn.ReLU(inplace=True))
         self.head = nn.Conv2d(ch, out_channels, 1)
+        # Optional offset head (CenterNet's: 3x3 convolution, ReLU, 1x1): per keypoint channel c,
+        # channels 2c, 2c+1 hold (dx, dy), the vector in cells from each cell centre to the
+        # keypoint; the 3x3 sees the neighbourhood a direction needs. Its last layer starts at
+        # zero, so a network initialised from one without it starts with unchanged heatmaps.
+        self.offset = None
+        if offsets:
+            self.offset = nn.Sequential(nn.Conv2d(ch, ch, 3, padding=1), nn.ReLU(inplace=True),
+                                        nn.Conv2d(ch, 2 * out_channels, 1))
+            nn.init.zeros_(self.offset[2].weight)
+            nn.init.zeros_(self.offset[2].bias)
 
     def backbone_parameters(self):
         return self.backbone.parameters()
@@ -177,11 +190,20 @@ class LiteFPN(nn.Module):
         h, _ = self.forward_with_features(x)
         return [h] if all_stacks else h
 
+    def forward_with_offsets(self, x):
+        """(heatmaps B x C x M x M, offsets B x 2C x M x M) of a network with an offset head."""
+        h, f = self.forward_with_features(x)
+        return h, self.offset(f)
 
-def build_network(arch, out_channels, stacks=1, ch=128, stem="light", stride=4, pretrained=True):
-    """The keypoint network named by `arch` ("hourglass" or "lite0-fpn")."""
+
+def build_network(arch, out_channels, stacks=1, ch=128, stem="light", stride=4, pretrained=True,
+                  offsets=False):
+    """The keypoint network named by `arch` ("hourglass" or "lite0-fpn"; only the latter takes
+    an offset head)."""
     if arch == "hourglass":
+        if offsets:
+            raise ValueError("the offset head is built for lite0-fpn only")
         return HourglassNet(out_channels, stacks=stacks, ch=ch, stem=stem)
     if arch == "lite0-fpn":
-        return LiteFPN(out_channels, stride=stride, pretrained=pretrained)
+        return LiteFPN(out_channels, stride=stride, pretrained=pretrained, offsets=offsets)
     raise ValueError(f"unknown architecture {arch!r}")

@@ -89,10 +89,49 @@ def test_dark_decode_subpixel():
     assert abs(blur.max() - hm.max()) < 1e-9 and blur.shape == hm.shape
 
 
+def test_offset_targets_decode_exactly():
+    # a keypoint at (10.3, 7.8) cells: its Gaussian's argmax cell is (10, 8); the target offset
+    # there is (0.3, -0.2), and decoding the targets returns the keypoint to float precision
+    hxy = np.array([[10.3, 7.8], [0.2, 31.4]])
+    hm = geo.gaussian_targets(hxy, 32, 1.25)
+    off, near = geo.offset_targets(hxy, 32, 2.0)
+    assert off.shape == (2, 2, 32, 32) and near.shape == (2, 32, 32)
+    assert np.allclose(off[0, :, 8, 10], [0.3, -0.2])
+    assert near[0, 8, 10] and not near[0, 8, 13] and near[0].sum() == 13
+    pos, peak = geo.decode_heatmaps_offsets(hm, off)
+    assert np.abs(pos - hxy).max() < 1e-6, pos
+    assert np.allclose(peak, hm.reshape(2, -1).max(axis=1))
+    # a wild offset is clamped to the supervised radius
+    bad = off.copy()
+    bad[0, 0, 8, 10] = 9.0
+    pos, _ = geo.decode_heatmaps_offsets(hm, bad)
+    assert abs(pos[0, 0] - 12.0) < 1e-9
+
+
+def test_offset_loss_zero_on_targets():
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from train import offset_l1
+    hxy = np.array([[10.3, 7.8], [0.2, 31.4]], np.float32)
+    off, _ = geo.offset_targets(hxy, 32, 2.0)
+    C = 5  # channels 3 and 1 of a 5-channel network, one padded slot
+    pred = torch.zeros(1, 2 * C, 32, 32)
+    pred[0, 6:8] = torch.from_numpy(off[0])
+    pred[0, 2:4] = torch.from_numpy(off[1])
+    pos = torch.from_numpy(np.concatenate([hxy, np.zeros((1, 2), np.float32)])[None])
+    chan = torch.tensor([[3, 1, -1]])
+    assert float(offset_l1(pred, pos, chan, 2.0)) < 1e-6
+    # all-zero predictions: the mean |dx| + |dy| over the supervised cells
+    w = geo.offset_targets(hxy, 32, 2.0)[1]
+    want = (np.abs(off).sum(axis=1) * w).sum() / w.sum()
+    assert abs(float(offset_l1(torch.zeros(1, 2 * C, 32, 32), pos, chan, 2.0)) - want) < 1e-5
+
+
 if __name__ == "__main__":
     test_resample_matches_grid_sample_and_mapping()
     test_heatmap_mapping_roundtrip()
     test_decode_subpixel()
     test_target_decode_roundtrip_in_image_px()
     test_dark_decode_subpixel()
+    test_offset_targets_decode_exactly()
+    test_offset_loss_zero_on_targets()
     print("geometry tests passed")

@@ -72,6 +72,10 @@ def parse_args(argv=None):
     ap.add_argument("--backbone-lr", type=float, default=0.0,
                     help="learning rate of a pretrained backbone (0 = --lr)")
     ap.add_argument("--no-pretrained", action="store_true", help="lite0-fpn from random weights")
+    ap.add_argument("--offset-head", action="store_true",
+                    help="lite0-fpn: add a per-keypoint (dx, dy) offset head, L1 within --offset-radius cells")
+    ap.add_argument("--offset-weight", type=float, default=0.01, help="weight of the offset L1 loss")
+    ap.add_argument("--offset-radius", type=float, default=2.0, help="supervised cells around a keypoint")
     ap.add_argument("--train-eval", type=int, default=400,
                     help="training instances measured like the val ones each epoch (under/overfit)")
     ap.add_argument("--ckpt-minutes", type=float, default=5.0)
@@ -105,6 +109,26 @@ def lr_lambda_factory(warmup, total, schedule="cosine", anneal_frac=0.2):
             p = min(1.0, (step - warmup) / max(1, total - warmup))
         return 0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * p))
     return f
+
+
+def offset_l1(off, pos, chan, radius):
+    """Mean L1 (cells, both axes summed) of the offset head (B x 2C x M x M, (dx, dy) per
+    channel) against the vector from each cell centre to the keypoint (`pos`: B x Kmax x 2
+    continuous heatmap positions of channels `chan`, B x Kmax, -1 = padding), over the cells
+    within `radius` cells of the keypoint."""
+    B, C2, M, _ = off.shape
+    off = off.view(B, C2 // 2, 2, M, M)
+    pred = off[torch.arange(B, device=off.device)[:, None], chan.clamp(min=0)]  # B x Kmax x 2 x M x M
+    g = torch.arange(M, dtype=off.dtype, device=off.device)
+    tx = (pos[..., 0, None, None] - g[None, None, None, :]).expand(-1, -1, M, M)
+    ty = (pos[..., 1, None, None] - g[None, None, :, None]).expand(-1, -1, M, M)
+    w = ((tx ** 2 + ty ** 2 <= radius ** 2) & (chan >= 0)[..., None, None]).to(off.dtype)
+    err = (pred[:, :, 0] - tx).abs() + (pred[:, :, 1] - ty).abs()
+    return (err * w).sum() / w.sum().clamp(min=1)
+
+
+def has_offsets(net):
+    return getattr(net, "offset", None) is not None
 
 
 def masked_mse(pred, target, mask, fg_weight=0.0):
@@ -141,61 +165,78 @@ class Validator:
     @torch.no_grad()
     def run(self, net, use_bf16, decode=geo.decode_heatmaps):
         """`net`: the network (or any callable with eval()/train() mapping an NCHW batch to
-        heatmaps); `decode`: heatmaps (K x M x M) -> (positions K x 2, peaks K)."""
+        heatmaps); `decode`: heatmaps (K x M x M) -> (positions K x 2, peaks K). A network with
+        an offset head is decoded by its offsets (`geo.decode_heatmaps_offsets`); `decode` on
+        its heatmaps alone then gives the extra entries "gt_box_heatmap" / "noisy_box_heatmap"."""
         net.eval()
         res = {}
+        if has_offsets(net):
+            for mode in ("gt_box", "noisy_box"):
+                res[mode + "_heatmap"] = self._run_mode(net, use_bf16, mode, decode, False)
         for mode in ("gt_box", "noisy_box"):
-            errs, confs, viss, occl = [], [], [], []
-            for b0 in range(0, len(self.items), self.batch):
-                chunk = self.items[b0:b0 + self.batch]
-                xs, crops = [], []
-                for n, (inst, uv, vis) in enumerate(chunk):
-                    if mode == "gt_box":
-                        box = self.maker.crop_box(inst, None)
-                    else:
-                        box = self.noisy_boxes[b0 + n]
-                    img = self.maker.cache.get(inst.rgb_path)
-                    xs.append(D.normalise(geo.resample_crop(img, *box, self.maker.N)))
-                    crops.append(box)
-                x = torch.from_numpy(np.stack(xs)).to(DEVICE).contiguous(memory_format=torch.channels_last)
-                with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
-                    hm = net(x)
-                hm = hm.float().cpu().numpy()
-                for n, (inst, uv, vis) in enumerate(chunk):
-                    o = self.maker.objects[inst.obj_id]
-                    h = hm[n, o.channel_start:o.channel_start + o.channel_count]
-                    pos, peak = decode(h)
-                    ox, oy, side = crops[n]
-                    pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
-                    pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
-                    e = np.hypot(pu - uv[:, 0], pv - uv[:, 1])
-                    errs.append(e)
-                    confs.append(peak)
-                    viss.append(vis)
-                    occl.append(np.full(len(e), 1.0 - inst.visib_fract))
-            e, c, v, oc = (np.concatenate(a) for a in (errs, confs, viss, occl))
-            r = {
-                "pck2": float((e <= 2).mean()),
-                "pck5": float((e <= 5).mean()),
-                "pck5_visible": float((e[v] <= 5).mean()) if v.any() else None,
-                "pck5_occluded": float((e[~v] <= 5).mean()) if (~v).any() else None,
-                "mean_px": float(e.mean()),
-                "median_px": float(np.median(e)),
-                "mean_px_visible": float(e[v].mean()) if v.any() else None,
-                "conf_visible": float(c[v].mean()) if v.any() else None,
-                "conf_occluded": float(c[~v].mean()) if (~v).any() else None,
-                "n_keypoints": int(len(e)),
-                "n_visible": int(v.sum()),
-                "pck5_by_occlusion": {},
-            }
-            for lo in (0.0, 0.2, 0.4, 0.6, 0.8):
-                sel = (oc >= lo) & (oc < lo + 0.2 + (1e-9 if lo == 0.8 else 0))
-                if sel.any():
-                    r["pck5_by_occlusion"][f"{int(lo*100)}-{int(lo*100)+20}"] = float((e[sel] <= 5).mean())
-            res[mode] = r
+            res[mode] = self._run_mode(net, use_bf16, mode, decode, has_offsets(net))
         res["n_instances"] = len(self.items)
         net.train()
         return res
+
+    def _run_mode(self, net, use_bf16, mode, decode, by_offsets):
+        errs, confs, viss, occl = [], [], [], []
+        for b0 in range(0, len(self.items), self.batch):
+            chunk = self.items[b0:b0 + self.batch]
+            xs, crops = [], []
+            for n, (inst, uv, vis) in enumerate(chunk):
+                if mode == "gt_box":
+                    box = self.maker.crop_box(inst, None)
+                else:
+                    box = self.noisy_boxes[b0 + n]
+                img = self.maker.cache.get(inst.rgb_path)
+                xs.append(D.normalise(geo.resample_crop(img, *box, self.maker.N)))
+                crops.append(box)
+            x = torch.from_numpy(np.stack(xs)).to(DEVICE).contiguous(memory_format=torch.channels_last)
+            with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
+                if by_offsets:
+                    hm, off = net.forward_with_offsets(x)
+                    off = off.float().cpu().numpy()
+                else:
+                    hm = net(x)
+            hm = hm.float().cpu().numpy()
+            for n, (inst, uv, vis) in enumerate(chunk):
+                o = self.maker.objects[inst.obj_id]
+                h = hm[n, o.channel_start:o.channel_start + o.channel_count]
+                if by_offsets:
+                    c0, c1 = 2 * o.channel_start, 2 * (o.channel_start + o.channel_count)
+                    pos, peak = geo.decode_heatmaps_offsets(
+                        h, off[n, c0:c1].reshape(o.channel_count, 2, *h.shape[-2:]))
+                else:
+                    pos, peak = decode(h)
+                ox, oy, side = crops[n]
+                pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
+                pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
+                e = np.hypot(pu - uv[:, 0], pv - uv[:, 1])
+                errs.append(e)
+                confs.append(peak)
+                viss.append(vis)
+                occl.append(np.full(len(e), 1.0 - inst.visib_fract))
+        e, c, v, oc = (np.concatenate(a) for a in (errs, confs, viss, occl))
+        r = {
+            "pck2": float((e <= 2).mean()),
+            "pck5": float((e <= 5).mean()),
+            "pck5_visible": float((e[v] <= 5).mean()) if v.any() else None,
+            "pck5_occluded": float((e[~v] <= 5).mean()) if (~v).any() else None,
+            "mean_px": float(e.mean()),
+            "median_px": float(np.median(e)),
+            "mean_px_visible": float(e[v].mean()) if v.any() else None,
+            "conf_visible": float(c[v].mean()) if v.any() else None,
+            "conf_occluded": float(c[~v].mean()) if (~v).any() else None,
+            "n_keypoints": int(len(e)),
+            "n_visible": int(v.sum()),
+            "pck5_by_occlusion": {},
+        }
+        for lo in (0.0, 0.2, 0.4, 0.6, 0.8):
+            sel = (oc >= lo) & (oc < lo + 0.2 + (1e-9 if lo == 0.8 else 0))
+            if sel.any():
+                r["pck5_by_occlusion"][f"{int(lo*100)}-{int(lo*100)+20}"] = float((e[sel] <= 5).mean())
+        return r
 
 
 class EpochBatches(torch.utils.data.Dataset):
@@ -212,8 +253,8 @@ class EpochBatches(torch.utils.data.Dataset):
         step = self.start + k
         rng = np.random.default_rng([self.seed, self.epoch, step, 1])
         insts = [self.train[i] for i in self.order[step * self.batch:(step + 1) * self.batch]]
-        x, g, chan = self.maker.batch_compact(insts, rng, augment=True)
-        return step, torch.from_numpy(x), torch.from_numpy(g), torch.from_numpy(chan)
+        x, g, chan, pos = self.maker.batch_compact(insts, rng, augment=True)
+        return step, torch.from_numpy(x), torch.from_numpy(g), torch.from_numpy(chan), torch.from_numpy(pos)
 
 
 def _worker_init(_):
@@ -282,7 +323,7 @@ def pick_precision(net, maker, train, args, C, steps=3):
     saved = copy.deepcopy(net.state_dict())
     rng = np.random.default_rng([args.seed, 99])
     insts = [train[i] for i in rng.choice(len(train), min(args.batch, len(train)), replace=False)]
-    x, g, chan = maker.batch_compact(insts, rng, augment=True)
+    x, g, chan, _ = maker.batch_compact(insts, rng, augment=True)
     x = torch.from_numpy(x).to(DEVICE).contiguous(memory_format=torch.channels_last)
     y, mask = D.expand_targets(torch.from_numpy(g), torch.from_numpy(chan), C)
     y, mask = y.to(DEVICE), mask.to(DEVICE)
@@ -337,7 +378,8 @@ def main(argv=None):
         sys.exit("no training instances")
     maker = D.CropMaker(objects, C, args.input_size, args.heatmap_size, args.sigma)
     net = build_network(args.arch, C, stacks=args.stacks, ch=args.channels, stem=args.stem,
-                        stride=args.input_size // args.heatmap_size, pretrained=not args.no_pretrained)
+                        stride=args.input_size // args.heatmap_size, pretrained=not args.no_pretrained,
+                        offsets=args.offset_head)
     print(f"model: {args.arch}, {n_params(net)/1e6:.3f} M parameters", flush=True)
     net = net.to(DEVICE).to(memory_format=torch.channels_last)
     print(f"device: {DEVICE}", flush=True)
@@ -358,7 +400,11 @@ def main(argv=None):
     last_path = os.path.join(args.out, "last.pt")
     if args.init and not args.resume:
         ck = torch.load(args.init, weights_only=False, map_location="cpu")
-        net.load_state_dict(ck["model"])
+        missing, unexpected = net.load_state_dict(ck["model"], strict=False)
+        if unexpected or any(not k.startswith("offset.") for k in missing):
+            sys.exit(f"--init {args.init} does not fit this network: missing {missing}, unexpected {unexpected}")
+        if missing:
+            print(f"the offset head starts at zero ({', '.join(missing)} not in {args.init})", flush=True)
         prior = ck.get("config", {}).get("args", {})
         print(f"initialised from {args.init} (its run: {ck.get('global_step', '?')} steps of batch "
               f"{prior.get('batch', '?')})", flush=True)
@@ -411,7 +457,7 @@ def main(argv=None):
     tuner = ThreadTuner(args.threads == "auto")
     last_ckpt = time.time()
     t_stint = time.time()
-    t_log, n_log, loss_acc = time.time(), 0, 0.0
+    t_log, n_log, loss_acc, off_acc = time.time(), 0, 0.0, 0.0
     while epoch < args.epochs:
         order = D.epoch_order(train, args.seed, epoch)[:steps_per_epoch * args.batch]
         t_epoch = time.time()
@@ -419,7 +465,7 @@ def main(argv=None):
         loader = torch.utils.data.DataLoader(ds, batch_size=None, shuffle=False, num_workers=args.workers,
                                              worker_init_fn=_worker_init if args.workers else None,
                                              prefetch_factor=3 if args.workers else None)
-        for bstep, x, g, chan in loader:
+        for bstep, x, g, chan, pos in loader:
             assert bstep == step, (bstep, step)
             t_step = time.time()
             tuner.before(gstep)
@@ -427,8 +473,16 @@ def main(argv=None):
             y, mask = y.to(DEVICE), mask.to(DEVICE)
             x = x.to(DEVICE).contiguous(memory_format=torch.channels_last)
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
-                outs = net(x, all_stacks=True)
+                if has_offsets(net):
+                    h, off = net.forward_with_offsets(x)
+                    outs = [h]
+                else:
+                    outs = net(x, all_stacks=True)
             loss = sum(masked_mse(o.float(), y, mask, args.fg_weight) for o in outs)
+            if has_offsets(net):
+                off_loss = offset_l1(off.float(), pos.to(DEVICE), chan.to(DEVICE), args.offset_radius)
+                loss = loss + args.offset_weight * off_loss
+                off_acc += float(off_loss.detach())
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -443,12 +497,14 @@ def main(argv=None):
                 ips = n_log * args.batch / dt
                 rec = {"t": time.time(), "epoch": epoch, "step": step, "global_step": gstep,
                        "loss_last_stack": loss_acc / n_log, "lr": sched.get_last_lr()[0], "images_per_s": ips}
+                if has_offsets(net):
+                    rec["offset_l1_cells"] = off_acc / n_log
                 metrics_f.write(json.dumps(rec) + "\n")
                 metrics_f.flush()
                 eta = (total_steps - gstep) * args.batch / max(ips, 1e-6) / 60
                 print(f"epoch {epoch} step {step}/{steps_per_epoch} loss {loss_acc / n_log:.3e} "
                       f"lr {rec['lr']:.2e} {ips:.1f} img/s  ETA {eta:.1f} min", flush=True)
-                t_log, n_log, loss_acc = time.time(), 0, 0.0
+                t_log, n_log, loss_acc, off_acc = time.time(), 0, 0.0, 0.0
             if args.stop_after_minutes and time.time() - t_stint > args.stop_after_minutes * 60:
                 stop["flag"] = True
             if time.time() - last_ckpt > args.ckpt_minutes * 60 or stop["flag"]:
@@ -482,6 +538,11 @@ def main(argv=None):
                   f"mean {g['mean_px']:.2f} px median {g['median_px']:.2f} px conf vis {g['conf_visible']} occ {g['conf_occluded']} | "
                   f"noisy-box PCK@5 {nb['pck5']:.3f} mean {nb['mean_px']:.2f} px | by occlusion {g['pck5_by_occlusion']} "
                   f"({rec['val_s']:.0f} s)", flush=True)
+            if "gt_box_heatmap" in rec["val"]:
+                gh = rec["val"]["gt_box_heatmap"]
+                print(f"VAL epoch {epoch}: by offsets PCK@2 {g['pck2']:.3f} PCK@5 {g['pck5']:.3f} median "
+                      f"{g['median_px']:.2f} px | heatmaps alone PCK@2 {gh['pck2']:.3f} PCK@5 {gh['pck5']:.3f} "
+                      f"median {gh['median_px']:.2f} px", flush=True)
         history.append(rec)
         metrics_f.write(json.dumps(rec) + "\n")
         metrics_f.flush()

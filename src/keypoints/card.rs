@@ -67,6 +67,18 @@ pub struct OutputSpec {
     /// How a heatmap channel becomes a keypoint (absent in a card: the per-axis log-parabola).
     #[serde(default)]
     pub decoding: Decoding,
+    /// The offset head's output, when the graph has one (needed by [`Decoding::Offsets`]).
+    #[serde(default)]
+    pub offsets: Option<OffsetOutputSpec>,
+}
+
+/// The offset head's output: N × 2C × M × M on the heatmap grid, channels `2c, 2c + 1` the
+/// vector (dx, dy) from each cell centre to keypoint `c`, heatmap cells.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OffsetOutputSpec {
+    /// ONNX output name.
+    pub name: String,
 }
 
 /// The rule that turns one heatmap channel into a position and a confidence
@@ -84,6 +96,20 @@ pub enum Decoding {
         /// Standard deviation of the blur, heatmap cells.
         sigma_cells: f64,
     },
+    /// The argmax cell plus the offset head's (dx, dy) at that cell, each clamped to
+    /// ±`radius_cells` (the radius it was trained on); the confidence is the channel's maximum.
+    /// Needs `output.offsets`.
+    Offsets {
+        /// Largest offset per axis, heatmap cells.
+        radius_cells: f64,
+    },
+}
+
+impl Decoding {
+    /// Whether the rule reads the offset head's output.
+    pub fn needs_offsets(&self) -> bool {
+        matches!(self, Self::Offsets { .. })
+    }
 }
 
 /// The optional visible-mask head (`train/export_mask.py`): a second ONNX model on the
@@ -233,6 +259,16 @@ impl ModelCard {
                 ));
             }
         }
+        if let Decoding::Offsets { radius_cells } = self.output.decoding {
+            if !(radius_cells.is_finite() && radius_cells > 0.0 && radius_cells <= 8.0) {
+                return Err(format!(
+                    "output.decoding.radius_cells {radius_cells} (must be in (0, 8] cells)"
+                ));
+            }
+            if self.output.offsets.is_none() {
+                return Err("output.decoding rule offsets needs output.offsets".into());
+            }
+        }
         if self.input.std.iter().any(|s| !(*s > 0.0)) {
             return Err("normalisation std must be > 0".into());
         }
@@ -327,10 +363,20 @@ mod tests {
             dark.output.decoding,
             Decoding::ModulatedLogParabola { sigma_cells: 1.25 }
         );
+        let off = load_with_output(&format!(
+            "{base}, decoding: {{rule: offsets, radius_cells: 2}}, offsets: {{name: offsets}}}}"
+        ))
+        .unwrap();
+        assert_eq!(off.output.decoding, Decoding::Offsets { radius_cells: 2.0 });
+        assert_eq!(off.output.offsets.as_ref().unwrap().name, "offsets");
+        assert!(off.output.decoding.needs_offsets() && !Decoding::LogParabola.needs_offsets());
         for bad in [
             "decoding: {rule: modulated_log_parabola, sigma_cells: 0}",
             "decoding: {rule: modulated_log_parabola}",
             "decoding: {rule: soft_argmax}",
+            "decoding: {rule: offsets, radius_cells: 2}",
+            "decoding: {rule: offsets, radius_cells: -1}, offsets: {name: offsets}",
+            "decoding: {rule: offsets}, offsets: {name: offsets}",
         ] {
             let e = load_with_output(&format!("{base}, {bad}}}")).unwrap_err();
             assert!(e.to_string().contains("card.yaml"), "{e}");

@@ -1,8 +1,9 @@
 //! Heatmap decoding (the card's [`Decoding`]): argmax, then per axis a parabola through the log
 //! of the peak and its two neighbours (exact for a sampled Gaussian), offset clamped to ±0.5
 //! cell and skipped at the border; optionally on a DARK-modulated (Gaussian-blurred) copy of the
-//! channel. Confidence = the raw channel's peak value. Identical to
-//! `train/geometry.py::decode_heatmaps` / `decode_heatmaps_modulated`.
+//! channel; or the argmax cell plus an offset head's vector there. Confidence = the raw
+//! channel's peak value. Identical to `train/geometry.py::decode_heatmaps` /
+//! `decode_heatmaps_modulated` / `decode_heatmaps_offsets`.
 
 use nalgebra::Point2;
 
@@ -29,18 +30,23 @@ fn log_offset(lm: f64, c: f64, lp: f64) -> f64 {
     }
 }
 
-/// Argmax (first maximum wins, as numpy's) and the per-axis log-parabola on `at(i)`, the value
-/// of row-major cell `i`.
-fn log_parabola(at: impl Fn(usize) -> f64, width: usize, height: usize) -> (Point2<f64>, f64) {
+/// The first maximum of `at(0..n)` (numpy's argmax) and its value.
+fn argmax(at: impl Fn(usize) -> f64, n: usize) -> (usize, f64) {
     let mut best = 0;
     let mut top = at(0);
-    for i in 1..width * height {
+    for i in 1..n {
         let v = at(i);
         if v > top {
             best = i;
             top = v;
         }
     }
+    (best, top)
+}
+
+/// Argmax and the per-axis log-parabola on `at(i)`, the value of row-major cell `i`.
+fn log_parabola(at: impl Fn(usize) -> f64, width: usize, height: usize) -> (Point2<f64>, f64) {
+    let (best, top) = argmax(&at, width * height);
     let (iy, ix) = (best / width, best % width);
     let dx = if ix > 0 && ix + 1 < width {
         log_offset(at(best - 1), top, at(best + 1))
@@ -78,7 +84,7 @@ impl Decoder {
     /// A decoder for the card's rule.
     pub fn new(rule: Decoding) -> Self {
         let kernel = match rule {
-            Decoding::LogParabola => Vec::new(),
+            Decoding::LogParabola | Decoding::Offsets { .. } => Vec::new(),
             Decoding::ModulatedLogParabola { sigma_cells } => gaussian_kernel(sigma_cells),
         };
         Self {
@@ -89,10 +95,12 @@ impl Decoder {
         }
     }
 
-    /// Decodes one `height × width` channel (row-major) by the decoder's rule.
+    /// Decodes one `height × width` channel (row-major) by the decoder's rule; the
+    /// [`Decoding::Offsets`] rule, which needs the offset channels, takes
+    /// [`Decoder::decode_with_offsets`] (here it falls back to the log-parabola).
     pub fn decode(&mut self, hm: &[f32], width: usize, height: usize) -> Peak {
         match self.rule {
-            Decoding::LogParabola => decode_channel(hm, width, height),
+            Decoding::LogParabola | Decoding::Offsets { .. } => decode_channel(hm, width, height),
             Decoding::ModulatedLogParabola { .. } => {
                 let raw_max = hm[..width * height]
                     .iter()
@@ -105,6 +113,31 @@ impl Decoder {
                     value: raw_max,
                 }
             }
+        }
+    }
+
+    /// Decodes one channel with the offset head's two channels for the same keypoint (`dx`,
+    /// `dy`: row-major, the heatmap's grid, heatmap cells): by [`Decoding::Offsets`] the
+    /// argmax cell plus the clamped offset there; any other rule ignores the offsets.
+    pub fn decode_with_offsets(
+        &mut self,
+        hm: &[f32],
+        dx: &[f32],
+        dy: &[f32],
+        width: usize,
+        height: usize,
+    ) -> Peak {
+        let Decoding::Offsets { radius_cells: r } = self.rule else {
+            return self.decode(hm, width, height);
+        };
+        let (best, top) = argmax(|i| f64::from(hm[i]), width * height);
+        let (iy, ix) = (best / width, best % width);
+        Peak {
+            position: Point2::new(
+                ix as f64 + f64::from(dx[best]).clamp(-r, r),
+                iy as f64 + f64::from(dy[best]).clamp(-r, r),
+            ),
+            value: top as f32,
         }
     }
 
@@ -222,6 +255,32 @@ mod tests {
         // An all-zero channel decodes to cell 0 with confidence 0 (no NaN).
         let z = d.decode(&vec![0.0; 1024], 32, 32);
         assert_eq!((z.position.x, z.position.y, z.value), (0.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn offset_rule_adds_the_clamped_offset_at_the_argmax_cell() {
+        // Peak at cell (10, 8); the offset head says (0.3, -0.2) there and 5.0 elsewhere.
+        let hm = gaussian(32, 10.0, 8.0, 1.25);
+        let (mut dx, mut dy) = (vec![5.0f32; 1024], vec![5.0f32; 1024]);
+        dx[8 * 32 + 10] = 0.3;
+        dy[8 * 32 + 10] = -0.2;
+        let mut d = Decoder::new(Decoding::Offsets { radius_cells: 2.0 });
+        let p = d.decode_with_offsets(&hm, &dx, &dy, 32, 32);
+        assert_eq!(p.value, 1.0);
+        assert_eq!(
+            (p.position.x, p.position.y),
+            (10.0 + f64::from(0.3f32), 8.0 + f64::from(-0.2f32))
+        );
+        // A wild offset is clamped to the radius the head was trained on.
+        dx[8 * 32 + 10] = -9.0;
+        let p = d.decode_with_offsets(&hm, &dx, &dy, 32, 32);
+        assert_eq!(p.position.x, 8.0);
+        // Other rules ignore the offsets.
+        let plain = decode_channel(&hm, 32, 32);
+        assert_eq!(
+            Decoder::new(Decoding::LogParabola).decode_with_offsets(&hm, &dx, &dy, 32, 32),
+            plain
+        );
     }
 
     proptest! {

@@ -140,20 +140,32 @@ impl MaskHead {
                 )))
             }
         }
-        let heatmaps = card.output.name.as_str();
+        // The heatmaps, and the offsets when the decoding rule reads them.
+        let main_outputs = || {
+            let s = OutputSelector::no_default().with(card.output.name.as_str());
+            match offsets_output(card) {
+                Some(o) => s.with(o),
+                None => s,
+            }
+        };
         Ok(Self {
             session,
             selections: [
-                RunOptions::new()?.with_outputs(OutputSelector::no_default().with(heatmaps)),
-                RunOptions::new()?.with_outputs(
-                    OutputSelector::no_default()
-                        .with(heatmaps)
-                        .with(m.features.as_str()),
-                ),
+                RunOptions::new()?.with_outputs(main_outputs()),
+                RunOptions::new()?.with_outputs(main_outputs().with(m.features.as_str())),
             ],
             channels,
         })
     }
+}
+
+/// The offset output's name when the card's decoding rule reads it.
+fn offsets_output(card: &ModelCard) -> Option<&str> {
+    card.output
+        .offsets
+        .as_ref()
+        .filter(|_| card.output.decoding.needs_offsets())
+        .map(|o| o.name.as_str())
 }
 
 impl std::fmt::Debug for KeypointNetwork {
@@ -258,6 +270,23 @@ impl KeypointNetwork {
                 )))
             }
         }
+        if let Some(spec) = &card.output.offsets {
+            let out = session
+                .outputs()
+                .iter()
+                .find(|o| o.name() == spec.name)
+                .ok_or_else(|| mismatch(format!("no offset output named {:?}", spec.name)))?;
+            let expect = [2 * expect_out[0], expect_out[1], expect_out[2]];
+            match out.dtype().tensor_shape() {
+                Some(s) if s.len() == 4 && s[1..] == expect => {}
+                other => {
+                    return Err(mismatch(format!(
+                        "offset output shape {other:?}, card says [N, {}, {}, {}]",
+                        expect[0], expect[1], expect[2]
+                    )))
+                }
+            }
+        }
         let masks = match &card.mask_output {
             None => None,
             Some(m) => Some(MaskHead::load(
@@ -292,7 +321,7 @@ impl KeypointNetwork {
             input,
             batch,
             false,
-            |h, _| h.to_vec(),
+            |h, _, _| h.to_vec(),
         )
         .map(|(h, _)| h)
     }
@@ -348,14 +377,25 @@ impl KeypointNetwork {
             &input,
             requests.len(),
             masks,
-            |data, mask_data| {
+            |data, offsets, mask_data| {
                 for (b, (r, win)) in requests.iter().zip(&windows).enumerate() {
                     let obj = &objects[r.object];
                     let mut kps = Vec::with_capacity(obj.channel_count);
                     let mut conf = Vec::with_capacity(obj.channel_count);
                     for k in 0..obj.channel_count {
-                        let off = (b * c_total + obj.channel_start + k) * cell;
-                        let peak = decoder.decode(&data[off..off + cell], m_w, m_h);
+                        let c = b * c_total + obj.channel_start + k;
+                        let hm = &data[c * cell..(c + 1) * cell];
+                        let peak = match offsets {
+                            // Channels 2c, 2c + 1 of the offset output: (dx, dy).
+                            Some(o) => decoder.decode_with_offsets(
+                                hm,
+                                &o[2 * c * cell..(2 * c + 1) * cell],
+                                &o[(2 * c + 1) * cell..(2 * c + 2) * cell],
+                                m_w,
+                                m_h,
+                            ),
+                            None => decoder.decode(hm, m_w, m_h),
+                        };
                         // Square heatmaps: M is the grid size along both axes.
                         kps.push(win.grid_to_image(peak.position, m_w));
                         conf.push(f64::from(peak.value));
@@ -416,8 +456,9 @@ impl KeypointModel for KeypointNetwork {
 }
 
 /// One onnxruntime run over a prepared batch (heatmaps only, and with `masks` also the
-/// features, then the mask head on them); `read` sees the heatmaps (N×C×M×M) and, when run,
-/// the masks (N×objects×M×M) in place.
+/// features, then the mask head on them); `read` sees the heatmaps (N×C×M×M), the offsets
+/// (N×2C×M×M) when the decoding rule reads them and, when run, the masks (N×objects×M×M), in
+/// place.
 fn run_batch<R>(
     session: &mut Session,
     head: Option<&mut MaskHead>,
@@ -425,29 +466,40 @@ fn run_batch<R>(
     input: &[f32],
     batch: usize,
     masks: bool,
-    read: impl FnOnce(&[f32], Option<&[f32]>) -> R,
+    read: impl FnOnce(&[f32], Option<&[f32]>, Option<&[f32]>) -> R,
 ) -> Result<(R, f64), NetworkError> {
     let (h, w) = (card.input.height, card.input.width);
     let tensor = TensorRef::from_array_view(([batch, 3, h, w], input))?;
     let inputs = ort::inputs![card.input.name.as_str() => tensor];
-    let (Some(head), Some(spec)) = (head, card.mask_output.as_ref()) else {
-        let outputs = session.run(inputs)?;
-        let (_, data) = outputs[card.output.name.as_str()].try_extract_tensor::<f32>()?;
-        return Ok((read(data, None), 0.0));
+    // The mask head's session and feature channels, apart from its output selection (which the
+    // keypoint run borrows).
+    let head = head.filter(|_| card.mask_output.is_some()).map(|h| {
+        let MaskHead {
+            session,
+            selections,
+            channels,
+        } = h;
+        (session, &selections[usize::from(masks)], *channels)
+    });
+    let outputs = match head.as_ref().map(|h| h.1) {
+        Some(selection) => session.run_with_options(inputs, selection)?,
+        None => session.run(inputs)?,
     };
-    let outputs = session.run_with_options(inputs, &head.selections[usize::from(masks)])?;
     let (_, data) = outputs[card.output.name.as_str()].try_extract_tensor::<f32>()?;
-    if !masks {
-        return Ok((read(data, None), 0.0));
-    }
+    let offsets = match offsets_output(card) {
+        Some(o) => Some(outputs[o].try_extract_tensor::<f32>()?.1),
+        None => None,
+    };
+    let (Some((head_session, _, channels)), Some(spec), true) =
+        (head, card.mask_output.as_ref(), masks)
+    else {
+        return Ok((read(data, offsets, None), 0.0));
+    };
     let t0 = std::time::Instant::now();
     let (_, features) = outputs[spec.features.as_str()].try_extract_tensor::<f32>()?;
-    let f =
-        TensorRef::from_array_view(([batch, head.channels, spec.height, spec.width], features))?;
-    let mask_out = head
-        .session
-        .run(ort::inputs![spec.features_input.as_str() => f])?;
+    let f = TensorRef::from_array_view(([batch, channels, spec.height, spec.width], features))?;
+    let mask_out = head_session.run(ort::inputs![spec.features_input.as_str() => f])?;
     let (_, m) = mask_out[spec.name.as_str()].try_extract_tensor::<f32>()?;
     let head_us = t0.elapsed().as_secs_f64() * 1e6;
-    Ok((read(data, Some(m)), head_us))
+    Ok((read(data, offsets, Some(m)), head_us))
 }

@@ -89,6 +89,7 @@ fn card() -> ModelCard {
             height: 32,
             width: 32,
             decoding: Default::default(),
+            offsets: None,
         },
         crop: CropSpec { factor: 1.25 },
         objects: vec![CardObject {

@@ -7,6 +7,10 @@
                    "mean": [3], "std": [3]}; prints the normalised N x N crop (CHW, flat) computed with
                    numpy from the card's mapping: input pixel (i, j) centre = o + (i + 0.5, j + 0.5) * S / N,
                    bilinear, zero outside the image
+  decode CARD      reads {"shape": [N, 3, H, W], "data": [...]}, runs the card's model with onnxruntime and
+                   decodes every channel by the card's output.decoding with train/geometry.py's
+                   decode_by_rule; prints {"positions": N x C x 2 (heatmap cells), "peaks": N x C, "gaps":
+                   N x C (top value minus the runner-up, to skip near-ties of the argmax)}
   bench MODEL      reads {"batch": B, "rounds": R}; prints median ms per run of onnxruntime at that batch
 """
 import json
@@ -57,6 +61,24 @@ def main():
         json.dump({"shape": list(y.shape), "data": y.reshape(-1).tolist()}, sys.stdout)
     elif mode == "crop":
         json.dump({"data": crop(req)}, sys.stdout)
+    elif mode == "decode":
+        import os
+        import yaml
+        root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..")
+        sys.path.insert(0, os.path.join(root, "train"))
+        import geometry as geo
+        card = yaml.safe_load(open(sys.argv[2]))
+        s = session(os.path.join(os.path.dirname(sys.argv[2]), card["model"]))
+        x = np.asarray(req["data"], dtype=np.float32).reshape(req["shape"])
+        names = [o.name for o in s.get_outputs()]
+        out = dict(zip(names, s.run(names, {"input": x})))
+        hm = out[card["output"]["name"]]
+        off = card["output"].get("offsets")
+        off = out[off["name"]].reshape(hm.shape[0], hm.shape[1], 2, *hm.shape[2:]) if off else None
+        pos, peak = geo.decode_by_rule(hm, card["output"].get("decoding"), off)
+        top2 = np.sort(hm.reshape(hm.shape[0], hm.shape[1], -1), axis=-1)[..., -2:]
+        json.dump({"positions": pos.tolist(), "peaks": peak.tolist(),
+                   "gaps": (top2[..., 1] - top2[..., 0]).tolist()}, sys.stdout)
     elif mode == "bench":
         s = session(sys.argv[2])
         shape = s.get_inputs()[0].shape
