@@ -128,6 +128,7 @@ def offset_l1(off, pos, chan, radius):
 
 
 def has_offsets(net):
+    """Whether the network has an offset head (LiteFPN built with offsets=True)."""
     return getattr(net, "offset", None) is not None
 
 
@@ -180,6 +181,8 @@ class Validator:
         return res
 
     def _run_mode(self, net, use_bf16, mode, decode, by_offsets):
+        """The metrics of one box mode ("gt_box" / "noisy_box"), decoded by the offset head or by
+        `decode` on the heatmaps."""
         errs, confs, viss, occl = [], [], [], []
         for b0 in range(0, len(self.items), self.batch):
             chunk = self.items[b0:b0 + self.batch]
