@@ -205,6 +205,19 @@ fn model_that_does_not_match_its_card_is_rejected() {
     std::fs::write(dir.join("keypoints.yaml"), bad).unwrap();
     let err = KeypointNetwork::load(&dir.join("keypoints.yaml"), 1).unwrap_err();
     assert!(matches!(err, NetworkError::Mismatch { .. }), "{err}");
+    // An offset output the model does not have (the tiny model has only heatmaps).
+    let bad = text.replacen(
+        "width: 32}",
+        "width: 32, offsets: {name: offsets}, decoding: {rule: offsets, radius_cells: 2}}",
+        1,
+    );
+    assert_ne!(bad, text, "the card's output ends with its width");
+    std::fs::write(dir.join("keypoints.yaml"), bad).unwrap();
+    let err = KeypointNetwork::load(&dir.join("keypoints.yaml"), 1).unwrap_err();
+    assert!(
+        matches!(err, NetworkError::Mismatch { .. }) && err.to_string().contains("offset"),
+        "{err}"
+    );
     // A card whose model file is missing.
     std::fs::remove_file(dir.join(&model_name)).unwrap();
     std::fs::write(dir.join("keypoints.yaml"), &text).unwrap();
