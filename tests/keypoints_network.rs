@@ -8,8 +8,8 @@ mod common;
 use std::path::PathBuf;
 
 use metapose::keypoints::{
-    CropRequest, CropWindow, Decoder, Decoding, KeypointModel, KeypointNetwork, NetworkError,
-    RgbView,
+    CropRequest, CropWindow, Decoder, Decoding, KeypointModel, KeypointNetwork, ModelCard,
+    NetworkError, RgbView,
 };
 use rand::{Rng, SeedableRng};
 use serde_json::{json, Value};
@@ -66,6 +66,23 @@ fn ort_heatmaps_equal_python_onnxruntime() {
     assert!(max <= 1e-4, "heatmaps differ by {max}");
 }
 
+/// The crop window of box `b` (image px) and the network input the card's crop rule makes of
+/// it (3 × N × N, normalised).
+fn card_input(view: &RgbView<'_>, c: &ModelCard, b: [f64; 4]) -> (CropWindow, Vec<f32>) {
+    let n = c.input.width;
+    let win = CropWindow::from_box(b, c.crop.factor, view.width, view.height).unwrap();
+    let mut input = vec![0.0f32; 3 * n * n];
+    metapose::keypoints::crop::resample_normalised(
+        view,
+        &win,
+        n,
+        c.input.mean,
+        c.input.std,
+        &mut input,
+    );
+    (win, input)
+}
+
 #[test]
 fn crop_equals_numpy_implementation_of_the_card_mapping() {
     let net = network();
@@ -96,16 +113,7 @@ fn crop_equals_numpy_implementation_of_the_card_mapping() {
             stride: 3 * iw,
             data: &data,
         };
-        let win = CropWindow::from_box(b, c.crop.factor, iw, ih).unwrap();
-        let mut ours = vec![0.0f32; 3 * n * n];
-        metapose::keypoints::crop::resample_normalised(
-            &view,
-            &win,
-            n,
-            c.input.mean,
-            c.input.std,
-            &mut ours,
-        );
+        let (_, ours) = card_input(&view, &c, b);
         let req = json!({"image": image, "box": b, "factor": c.crop.factor, "n": n, "mean": c.input.mean, "std": c.input.std});
         let out: Value = serde_json::from_str(&common::python_peer(
             "onnx_peer.py",
@@ -429,16 +437,7 @@ fn offset_rule_gives_pythons_keypoints() {
         data: &data,
     };
     let b = [20.5, 15.0, 90.0, 70.0];
-    let win = CropWindow::from_box(b, c.crop.factor, iw, ih).unwrap();
-    let mut input = vec![0.0f32; 3 * n * n];
-    metapose::keypoints::crop::resample_normalised(
-        &view,
-        &win,
-        n,
-        c.input.mean,
-        c.input.std,
-        &mut input,
-    );
+    let (win, input) = card_input(&view, &c, b);
     let requests: Vec<CropRequest> = (0..c.objects.len())
         .map(|object| CropRequest { object, bbox_px: b })
         .collect();

@@ -21,7 +21,7 @@ import yaml
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import data as D  # noqa: E402
 import geometry as geo  # noqa: E402
-from model import ExportWrapper, build_network, n_params  # noqa: E402
+from model import ExportWrapper, build_network, has_offsets, n_params  # noqa: E402
 
 MAX_BYTES = 20 * 1024 * 1024
 
@@ -61,7 +61,7 @@ def architecture_text(a, M, cfg):
 
 def output_names(net):
     """The graph's outputs: the heatmaps, and the offsets of a network with an offset head."""
-    return ["heatmaps", "offsets"] if getattr(net, "offset", None) is not None else ["heatmaps"]
+    return ["heatmaps", "offsets"] if has_offsets(net) else ["heatmaps"]
 
 
 def export_onnx(net, path, input_size):
@@ -96,8 +96,8 @@ def check_onnx(wrapper, path, input_size, channels, heatmap_size, seed=0):
             ref = wrapper(x)
         ref = [r.numpy() for r in ref] if isinstance(ref, tuple) else [ref.numpy()]
         got = sess.run(names, {"input": x.numpy()})
-        for n, (r, o) in enumerate(zip(ref, got)):
-            assert o.shape == (b, (n + 1) * channels, heatmap_size, heatmap_size), o.shape
+        for width, r, o in zip((channels, 2 * channels), ref, got):
+            assert o.shape == (b, width, heatmap_size, heatmap_size), o.shape
             worst = max(worst, float(np.abs(o - r).max()))
     size = os.path.getsize(path)
     return {"max_abs_diff_vs_torch": worst, "bytes": size,

@@ -241,10 +241,9 @@ def decode_heatmaps_modulated(hm, sigma):
     return pos, hm.reshape(hm.shape[:-2] + (-1,)).max(axis=-1)
 
 
-def decode_heatmaps_offsets(hm, off, sigma=0.0, radius=2.0):
-    """The card's `offset` rule: the argmax cell of each channel (of the DARK-modulated map when
-    `sigma` > 0) plus the offset head's vector at that cell, clamped to +-`radius` cells per
-    axis; confidence = the raw channel's maximum.
+def decode_heatmaps_offsets(hm, off, radius=2.0):
+    """The card's `offsets` rule: the argmax cell of each channel plus the offset head's vector
+    at that cell, clamped to +-`radius` cells per axis; confidence = the channel's maximum.
 
     hm: (..., M, M); off: (..., 2, M, M), (dx, dy) in cells from the cell centre to the keypoint.
     Returns (pos (..., 2) as (hx, hy) continuous heatmap coordinates, peak (...,))."""
@@ -252,14 +251,15 @@ def decode_heatmaps_offsets(hm, off, sigma=0.0, radius=2.0):
     off = np.asarray(off, dtype=np.float64)
     shp = hm.shape[:-2]
     m_y, m_x = hm.shape[-2:]
-    src = modulate_heatmaps(hm, sigma) if sigma > 0 else hm
-    iy, ix = np.divmod(src.reshape(-1, m_y * m_x).argmax(axis=1), m_x)
+    flat = hm.reshape(-1, m_y * m_x)
+    idx = flat.argmax(axis=1)
+    iy, ix = np.divmod(idx, m_x)
     o = off.reshape(-1, 2, m_y, m_x)
     k = np.arange(o.shape[0])
     dx = np.clip(o[k, 0, iy, ix], -radius, radius)
     dy = np.clip(o[k, 1, iy, ix], -radius, radius)
     pos = np.stack([ix + dx, iy + dy], axis=1)
-    return pos.reshape(shp + (2,)), hm.reshape(-1, m_y * m_x).max(axis=1).reshape(shp)
+    return pos.reshape(shp + (2,)), flat[k, idx].reshape(shp)
 
 
 def offset_targets(hxy, m, radius):

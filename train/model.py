@@ -100,6 +100,11 @@ class MaskHead(nn.Module):
         return self.out(F.relu(self.c2(F.relu(self.c1(f)))))
 
 
+def has_offsets(net):
+    """Whether the network has an offset head (LiteFPN built with offsets=True)."""
+    return getattr(net, "offset", None) is not None
+
+
 class ExportWrapper(nn.Module):
     """What goes into the ONNX file: normalised NCHW float32 input -> last stack's heatmaps
     (and, with a mask head, per-object visible-mask probabilities on the heatmap grid, or, for a
@@ -112,7 +117,7 @@ class ExportWrapper(nn.Module):
 
     def forward(self, x):
         if self.mask_head is None:
-            if getattr(self.net, "offset", None) is not None:
+            if has_offsets(self.net):
                 return self.net.forward_with_offsets(x)
             return self.net(x, all_stacks=False)
         h, f = self.net.forward_with_features(x)

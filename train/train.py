@@ -27,7 +27,7 @@ import torch.nn.functional as F
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import data as D  # noqa: E402
 import geometry as geo  # noqa: E402
-from model import build_network, n_params  # noqa: E402
+from model import build_network, has_offsets, n_params  # noqa: E402
 
 
 def parse_args(argv=None):
@@ -127,11 +127,6 @@ def offset_l1(off, pos, chan, radius):
     return (err * w).sum() / w.sum().clamp(min=1)
 
 
-def has_offsets(net):
-    """Whether the network has an offset head (LiteFPN built with offsets=True)."""
-    return getattr(net, "offset", None) is not None
-
-
 def masked_mse(pred, target, mask, fg_weight=0.0):
     """MSE over the channels of each crop's object only (mask B x C); pixels where the target
     exceeds 0.1 weigh 1 + fg_weight (gets the network off the all-zero plateau far sooner)."""
@@ -171,19 +166,21 @@ class Validator:
         its heatmaps alone then gives the extra entries "gt_box_heatmap" / "noisy_box_heatmap"."""
         net.eval()
         res = {}
-        if has_offsets(net):
-            for mode in ("gt_box", "noisy_box"):
-                res[mode + "_heatmap"] = self._run_mode(net, use_bf16, mode, decode, False)
         for mode in ("gt_box", "noisy_box"):
-            res[mode] = self._run_mode(net, use_bf16, mode, decode, has_offsets(net))
+            if has_offsets(net):
+                res[mode], res[mode + "_heatmap"] = self._run_mode(net, use_bf16, mode, decode)
+            else:
+                res[mode], = self._run_mode(net, use_bf16, mode, decode)
         res["n_instances"] = len(self.items)
         net.train()
         return res
 
-    def _run_mode(self, net, use_bf16, mode, decode, by_offsets):
-        """The metrics of one box mode ("gt_box" / "noisy_box"), decoded by the offset head or by
-        `decode` on the heatmaps."""
-        errs, confs, viss, occl = [], [], [], []
+    def _run_mode(self, net, use_bf16, mode, decode):
+        """The metrics of one box mode ("gt_box" / "noisy_box"): by `decode` on the heatmaps or,
+        for a network with an offset head, by its offsets and then by `decode` (one forward
+        pass for both)."""
+        by_offsets = has_offsets(net)
+        found = [([], [], [], []) for _ in range(1 + by_offsets)]  # errors, confidences, vis, occl.
         for b0 in range(0, len(self.items), self.batch):
             chunk = self.items[b0:b0 + self.batch]
             xs, crops = [], []
@@ -206,21 +203,26 @@ class Validator:
             for n, (inst, uv, vis) in enumerate(chunk):
                 o = self.maker.objects[inst.obj_id]
                 h = hm[n, o.channel_start:o.channel_start + o.channel_count]
+                decoded = [decode(h)]
                 if by_offsets:
                     c0, c1 = 2 * o.channel_start, 2 * (o.channel_start + o.channel_count)
-                    pos, peak = geo.decode_heatmaps_offsets(
-                        h, off[n, c0:c1].reshape(o.channel_count, 2, *h.shape[-2:]))
-                else:
-                    pos, peak = decode(h)
+                    decoded.insert(0, geo.decode_heatmaps_offsets(
+                        h, off[n, c0:c1].reshape(o.channel_count, 2, *h.shape[-2:])))
                 ox, oy, side = crops[n]
-                pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
-                pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
-                e = np.hypot(pu - uv[:, 0], pv - uv[:, 1])
-                errs.append(e)
-                confs.append(peak)
-                viss.append(vis)
-                occl.append(np.full(len(e), 1.0 - inst.visib_fract))
-        e, c, v, oc = (np.concatenate(a) for a in (errs, confs, viss, occl))
+                for (pos, peak), (errs, confs, viss, occl) in zip(decoded, found):
+                    pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
+                    pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
+                    e = np.hypot(pu - uv[:, 0], pv - uv[:, 1])
+                    errs.append(e)
+                    confs.append(peak)
+                    viss.append(vis)
+                    occl.append(np.full(len(e), 1.0 - inst.visib_fract))
+        return [self._metrics(*(np.concatenate(a) for a in lists)) for lists in found]
+
+    @staticmethod
+    def _metrics(e, c, v, oc):
+        """PCK, pixel errors and confidences by visibility and occlusion bin of keypoint errors `e`
+        (px), confidences `c`, visibility `v` and their instances' occlusion `oc`."""
         r = {
             "pck2": float((e <= 2).mean()),
             "pck5": float((e <= 5).mean()),
@@ -458,6 +460,7 @@ def main(argv=None):
     metrics_f = open(os.path.join(args.out, "metrics.jsonl"), "a")
     net.train()
     tuner = ThreadTuner(args.threads == "auto")
+    offsets = has_offsets(net)
     last_ckpt = time.time()
     t_stint = time.time()
     t_log, n_log, loss_acc, off_acc = time.time(), 0, 0.0, 0.0
@@ -476,13 +479,13 @@ def main(argv=None):
             y, mask = y.to(DEVICE), mask.to(DEVICE)
             x = x.to(DEVICE).contiguous(memory_format=torch.channels_last)
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
-                if has_offsets(net):
+                if offsets:
                     h, off = net.forward_with_offsets(x)
                     outs = [h]
                 else:
                     outs = net(x, all_stacks=True)
             loss = sum(masked_mse(o.float(), y, mask, args.fg_weight) for o in outs)
-            if has_offsets(net):
+            if offsets:
                 off_loss = offset_l1(off.float(), pos.to(DEVICE), chan.to(DEVICE), args.offset_radius)
                 loss = loss + args.offset_weight * off_loss
                 off_acc += float(off_loss.detach())
@@ -500,7 +503,7 @@ def main(argv=None):
                 ips = n_log * args.batch / dt
                 rec = {"t": time.time(), "epoch": epoch, "step": step, "global_step": gstep,
                        "loss_last_stack": loss_acc / n_log, "lr": sched.get_last_lr()[0], "images_per_s": ips}
-                if has_offsets(net):
+                if offsets:
                     rec["offset_l1_cells"] = off_acc / n_log
                 metrics_f.write(json.dumps(rec) + "\n")
                 metrics_f.flush()

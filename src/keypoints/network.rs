@@ -125,21 +125,8 @@ impl MaskHead {
             .with_inter_threads(1)?
             .with_intra_op_spinning(false)?
             .commit_from_file(&path)?;
-        let out = session
-            .outputs()
-            .iter()
-            .find(|o| o.name() == m.name)
-            .ok_or_else(|| mismatch(format!("no mask output named {:?}", m.name)))?;
         let expect = [m.channels as i64, m.height as i64, m.width as i64];
-        match out.dtype().tensor_shape() {
-            Some(s) if s.len() == 4 && s[1..] == expect => {}
-            other => {
-                return Err(mismatch(format!(
-                    "mask output shape {other:?}, card says [N, {}, {}, {}]",
-                    m.channels, m.height, m.width
-                )))
-            }
-        }
+        check_output(&session, &m.name, "mask output", expect).map_err(mismatch)?;
         // The heatmaps, and the offsets when the decoding rule reads them.
         let main_outputs = || {
             let s = OutputSelector::no_default().with(card.output.name.as_str());
@@ -156,6 +143,23 @@ impl MaskHead {
             ],
             channels,
         })
+    }
+}
+
+/// Checks that `session` has an output `name` (called `what` in the message) of shape
+/// N × `expect`.
+fn check_output(session: &Session, name: &str, what: &str, expect: [i64; 3]) -> Result<(), String> {
+    let out = session
+        .outputs()
+        .iter()
+        .find(|o| o.name() == name)
+        .ok_or_else(|| format!("no {what} named {name:?}"))?;
+    match out.dtype().tensor_shape() {
+        Some(s) if s.len() == 4 && s[1..] == expect => Ok(()),
+        other => Err(format!(
+            "{what} shape {other:?}, card says [N, {}, {}, {}]",
+            expect[0], expect[1], expect[2]
+        )),
     }
 }
 
@@ -251,41 +255,15 @@ impl KeypointNetwork {
                 )))
             }
         }
-        let output = session
-            .outputs()
-            .iter()
-            .find(|o| o.name() == card.output.name)
-            .ok_or_else(|| mismatch(format!("no output named {:?}", card.output.name)))?;
-        let expect_out = [
+        let (c, m_h, m_w) = (
             card.output.channels as i64,
             card.output.height as i64,
             card.output.width as i64,
-        ];
-        match output.dtype().tensor_shape() {
-            Some(s) if s.len() == 4 && s[1..] == expect_out => {}
-            other => {
-                return Err(mismatch(format!(
-                    "output shape {other:?}, card says [N, {}, {}, {}]",
-                    card.output.channels, card.output.height, card.output.width
-                )))
-            }
-        }
+        );
+        check_output(&session, &card.output.name, "output", [c, m_h, m_w]).map_err(mismatch)?;
         if let Some(spec) = &card.output.offsets {
-            let out = session
-                .outputs()
-                .iter()
-                .find(|o| o.name() == spec.name)
-                .ok_or_else(|| mismatch(format!("no offset output named {:?}", spec.name)))?;
-            let expect = [2 * expect_out[0], expect_out[1], expect_out[2]];
-            match out.dtype().tensor_shape() {
-                Some(s) if s.len() == 4 && s[1..] == expect => {}
-                other => {
-                    return Err(mismatch(format!(
-                        "offset output shape {other:?}, card says [N, {}, {}, {}]",
-                        expect[0], expect[1], expect[2]
-                    )))
-                }
-            }
+            check_output(&session, &spec.name, "offset output", [2 * c, m_h, m_w])
+                .map_err(mismatch)?;
         }
         let masks = match &card.mask_output {
             None => None,
