@@ -148,6 +148,17 @@ def decoding_section(rule, sigma, radius=None):
     return {"rule": "log_parabola"}
 
 
+def optimiser_text(a):
+    """The card's one-line account of the optimiser and learning-rate schedule of run args `a`."""
+    lr = f"lr {a['lr']}" + (f" (backbone {a['backbone_lr']})" if a.get("backbone_lr", 0) > 0 else "")
+    if a.get("schedule", "cosine") == "wsd":
+        sched = f"constant, then a cosine anneal to 2 % over the last {a.get('anneal_frac', 0.2):g} of the steps (wsd)"
+    else:
+        sched = "cosine to 2 %"
+    init = f"; weights initialised from {a['init']}" if a.get("init") else ""
+    return f"AdamW {lr} wd {a['weight_decay']}, warmup {a['warmup_steps']} steps, {sched}{init}"
+
+
 def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data_note,
                decoding="log_parabola"):
     a = ck["args"]
@@ -200,9 +211,10 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
             "epochs": a["epochs"], "steps_per_epoch": cfg["steps_per_epoch"], "batch": a["batch"],
             "crops_seen": ck["global_step"] * a["batch"],
             "checkpoint_epoch": best_ep,
-            "optimiser": f"AdamW lr {a['lr']} wd {a['weight_decay']}, warmup {a['warmup_steps']} steps, cosine",
+            "optimiser": optimiser_text(a),
             "loss": (f"MSE on the channels of the crop's object only, pixels with target > 0.1 weighted "
-                     f"1 + {a.get('fg_weight', 0.0)}, summed over the {a['stacks']} stack(s)"),
+                     f"1 + {a.get('fg_weight', 0.0)}"
+                     + (f", summed over the {a['stacks']} stack(s)" if a.get("arch", "hourglass") == "hourglass" else "")),
             "precision": a.get("precision_used", "bf16 autocast, channels_last" if not a["no_bf16"] else "fp32"),
             "augmentation": "detector-like box noise on bbox_visib (centre N(0, 0.07 size), size x exp(N(0, 0.08)) "
                             "clipped +-15 %, +-5 % per axis; 10 % worse: 0.2 size, +-35 %), occluder patches "

@@ -13,10 +13,8 @@
 #   THREADS=1 train/finetune_study.sh ft128-data &             # two arms side by side, 1 thread each
 #   EVAL=1 train/finetune_study.sh ft128-control ...           # export best.pt, `metapose eval --split val`
 # Each arm: train/runs/<arm>/ (best.pt, metrics.jsonl), log train/logs/<arm>.log. The evaluation
-# exports best.pt to train/runs/<arm>/export/ (ONNX + card) and runs the val split through the
-# Rust pipeline (STUDY.md's solver protocol) with each decoding rule of the card (offsets too for
-# an arm with an offset head): train/runs/<arm>/eval-val-{log_parabola,modulated_log_parabola,
-# offsets}/report.json.
+# is train/eval_val.sh: best.pt exported to train/runs/<arm>/export/, the val split through the
+# Rust pipeline with each decoding rule: train/runs/<arm>/eval-val-<rule>/report.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-/work/trainvenv/bin/python}
@@ -37,37 +35,9 @@ declare -A ARMS=(
   [ft128-data]="--data $DATA600"
   [ft128-offsets]="--data $DATA600 --offset-head --offset-weight 0.01 --offset-radius 2"
 )
-METAPOSE=${METAPOSE:-target/release/metapose}
-# shellcheck disable=SC1091
-[ -n "${EVAL:-}" ] && source launch-free-scripts/env-render.sh
-evaluate() {
-  local arm=$1 out=train/runs/$1/export sigma radius rules
-  mkdir -p "$out"
-  "$PY" train/export.py --run "train/runs/$arm" --ckpt best --onnx "$out/keypoints.onnx" --card "$out/keypoints.yaml"
-  read -r sigma radius < <("$PY" -c 'import sys, torch
-a = torch.load(sys.argv[1], weights_only=False)["args"]
-print(a["sigma"], a.get("offset_radius") if a.get("offset_head") else "none")' "train/runs/$arm/best.pt")
-  rules="log_parabola modulated_log_parabola"
-  [ "$radius" = none ] || rules="$rules offsets"
-  "$PY" -c 'import sys, yaml
-card = yaml.safe_load(open(sys.argv[1]))
-sections = {"log_parabola": {"rule": "log_parabola"},
-            "modulated_log_parabola": {"rule": "modulated_log_parabola", "sigma_cells": float(sys.argv[2])},
-            "offsets": {"rule": "offsets", "radius_cells": float(sys.argv[3]) if sys.argv[3] != "none" else 0.0}}
-for rule in sys.argv[4:]:
-    card["output"]["decoding"] = sections[rule]
-    yaml.safe_dump(card, open(sys.argv[1].replace(".yaml", f"-{rule}.yaml"), "w"), sort_keys=False)' \
-    "$out/keypoints.yaml" "$sigma" "$radius" $rules
-  for rule in $rules; do
-    "$METAPOSE" eval --dataset "$DATA" --split val --calibration-split none --no-risk-gate --no-repair \
-      --no-translation --no-temporal --model "$out/keypoints-$rule.yaml" --report "train/runs/$arm/eval-val-$rule" \
-      > "train/logs/$arm-eval-$rule.log" 2>&1
-  done
-  echo "$arm: sigma $sigma cells, offset radius $radius; reports in train/runs/$arm/eval-val-*"
-}
 for arm in "$@"; do
   [ -n "${ARMS[$arm]:-}" ] || { echo "unknown arm $arm (${!ARMS[*]})"; exit 1; }
-  if [ -n "${EVAL:-}" ]; then evaluate "$arm"; continue; fi
+  if [ -n "${EVAL:-}" ]; then DATA=$DATA train/eval_val.sh "train/runs/$arm"; continue; fi
   case " ${ARMS[$arm]} " in
     *" --data $DATA600 "*) [ -d "$DATA600/train/000599" ] || { echo "no $DATA600: $SYNTH600"; exit 1; } ;;
   esac

@@ -14,6 +14,13 @@
 # docs/testbed.md), remade by SYNTH_CMD; scene k is the same bytes whatever SCENES is, so a
 # 600-scene DATA holds the 200-scene split's scenes first:
 #   NAME=long600-lite0-fpn DATA=/tmp/testbed600 SCENES=600 EPOCHS=200 train/long.sh
+# An anneal branch (FROM): a new run NAME starts from another run's committed checkpoint
+# (weights, step, history) and anneals from there, while that run can go on at the constant rate
+# (WSD's point: any constant-rate checkpoint can be annealed into a finished network). With
+# EPOCHS=E and --anneal-frac (T - S) / (T - 300) for T = E x SPE / 16 steps and S the
+# checkpoint's step, the anneal starts at the checkpoint:
+#   NAME=long600-e23-anneal FROM=train/checkpoints/long600-lite0-fpn-last.pt DATA=/tmp/testbed600 \
+#     SCENES=600 EPOCHS=30 STINT_MINUTES=0 EXTRA="--val-scenes ... --anneal-frac 0.228" train/long.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-/work/trainvenv/bin/python}
@@ -36,10 +43,12 @@ mkdir -p "$RUN" train/logs
 resume=""
 if [ -f "$RUN/last.pt" ]; then
   resume="--resume"
-elif [ -f "$CKPT" ]; then
-  # A fresh machine: continue from the committed checkpoint.
-  cp "$CKPT" "$RUN/last.pt"
-  [ -f "$METRICS" ] && cp "$METRICS" "$RUN/metrics.jsonl"
+elif [ -f "$CKPT" ] || [ -n "${FROM:-}" ]; then
+  # A fresh machine continues from the committed checkpoint; a new branch starts from FROM's.
+  src=$CKPT
+  [ -f "$CKPT" ] || src=$FROM
+  cp "$src" "$RUN/last.pt"
+  [ -f "${src%-last.pt}-metrics.jsonl" ] && cp "${src%-last.pt}-metrics.jsonl" "$RUN/metrics.jsonl"
   resume="--resume"
 fi
 nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --samples-per-epoch "$SPE" \
