@@ -140,15 +140,16 @@ def main(argv=None):
         c0, cn = o["channel_start"], o["channel_count"]
         decoding = card["output"].get("decoding")
         pos, peak = geo.decode_by_rule(hm[0, c0:c0 + cn], decoding)
-        # The modulated rule too, whichever the card names, so that the Rust side's parity test
-        # covers both rules on this real crop.
+        # Both heatmap rules as well, whichever the card names, so that the Rust side's parity
+        # test covers each on this real crop.
         sigma = float((decoding or {}).get("sigma_cells", args.modulated_sigma))
+        pos_lp, _ = geo.decode_heatmaps(hm[0, c0:c0 + cn])
         pos_mod, _ = geo.decode_heatmaps_modulated(hm[0, c0:c0 + cn], sigma)
         u = geo.grid_to_image(pos[:, 0], ox, side, M)
         v = geo.grid_to_image(pos[:, 1], oy, side, M)
         meta.update({"obj_id": obj_id, "name": o["name"], "channel_start": c0, "channel_count": cn,
                      "keypoints_uvs": [[float(a), float(b), float(c)] for a, b, c in zip(u, v, peak)],
-                     "keypoints_heatmap_xy": pos.tolist(), "decoding": decoding or {"rule": "log_parabola"},
+                     "keypoints_heatmap_xy": pos_lp.tolist(), "decoding": decoding or {"rule": "log_parabola"},
                      "modulated_sigma_cells": sigma, "keypoints_heatmap_xy_modulated": pos_mod.tolist()})
     json.dump(meta, open(os.path.join(args.out, "meta.json"), "w"), indent=1)
     print(json.dumps({k: meta[k] for k in ("box", "origin", "side", "input_shape", "heatmaps_shape")}))
