@@ -20,22 +20,23 @@ export OMP_WAIT_POLICY=PASSIVE
 source launch-free-scripts/env-render.sh
 mkdir -p "$out" train/logs
 "$PY" train/export.py --run "$run" --ckpt "$ckpt" --onnx "$out/keypoints.onnx" --card "$out/keypoints.yaml"
-ck_path=$ckpt
-[ -f "$ck_path" ] || ck_path=$run/$ckpt.pt
-read -r sigma radius < <("$PY" -c 'import sys, torch
-a = torch.load(sys.argv[1], weights_only=False)["args"]
-print(a["sigma"], a.get("offset_radius") if a.get("offset_head") else "none")' "$ck_path")
-rules="log_parabola modulated_log_parabola"
-[ "$radius" = none ] || rules="$rules offsets"
-"$PY" -c 'import sys, yaml
-card = yaml.safe_load(open(sys.argv[1]))
-sections = {"log_parabola": {"rule": "log_parabola"},
-            "modulated_log_parabola": {"rule": "modulated_log_parabola", "sigma_cells": float(sys.argv[2])},
-            "offsets": {"rule": "offsets", "radius_cells": float(sys.argv[3]) if sys.argv[3] != "none" else 0.0}}
-for rule in sys.argv[4:]:
-    card["output"]["decoding"] = sections[rule]
-    yaml.safe_dump(card, open(sys.argv[1].replace(".yaml", f"-{rule}.yaml"), "w"), sort_keys=False)' \
-  "$out/keypoints.yaml" "$sigma" "$radius" $rules
+# One card per rule the network supports, each the exported card with export.py's decoding section.
+rules=$("$PY" - "$run" "$ckpt" "$out/keypoints.yaml" <<'PYEOF'
+import sys
+import torch
+import yaml
+sys.path.insert(0, "train")
+from export import checkpoint_path, decoding_section
+run, ckpt, card_path = sys.argv[1:]
+a = torch.load(checkpoint_path(run, ckpt), weights_only=False, map_location="cpu")["args"]
+rules = ["log_parabola", "modulated_log_parabola"] + (["offsets"] if a.get("offset_head") else [])
+card = yaml.safe_load(open(card_path))
+for rule in rules:
+    card["output"]["decoding"] = decoding_section(rule, a["sigma"], a.get("offset_radius"))
+    yaml.safe_dump(card, open(card_path.replace(".yaml", f"-{rule}.yaml"), "w"), sort_keys=False)
+print(" ".join(rules))
+PYEOF
+)
 for rule in $rules; do
   "$METAPOSE" eval --dataset "$DATA" --split val --calibration-split none --no-risk-gate --no-repair \
     --no-translation --no-temporal --model "$out/keypoints-$rule.yaml" --report "$run/eval-val-$rule" \
@@ -52,4 +53,4 @@ print(f"{sys.argv[2]}: eps5 / eps10 / median deg {row(acc[(0.0, 100.0)])}, 0-20 
       + ", max confidence " + " / ".join(f'{100 * auroc.get((t, "max-confidence"), float("nan")):.1f}' for t in (5.0, 10.0)))
 PYEOF
 done
-echo "$name: sigma $sigma cells, offset radius $radius; reports in $run/eval-val-*"
+echo "$name: rules $rules; reports in $run/eval-val-*"

@@ -148,6 +148,11 @@ def decoding_section(rule, sigma, radius=None):
     return {"rule": "log_parabola"}
 
 
+def checkpoint_path(run, ckpt):
+    """The checkpoint file `ckpt` names: a path as given, else `run/<ckpt>.pt` (best, last)."""
+    return ckpt if os.path.exists(ckpt) else os.path.join(run, f"{ckpt}.pt")
+
+
 def optimiser_text(a):
     """The card's one-line account of the optimiser and learning-rate schedule of run args `a`."""
     lr = f"lr {a['lr']}" + (f" (backbone {a['backbone_lr']})" if a.get("backbone_lr", 0) > 0 else "")
@@ -250,7 +255,7 @@ def main(argv=None):
                          "offsets: the argmax cell plus the offset head's vector, for a network with one)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    ck_path = args.ckpt if os.path.exists(args.ckpt) else os.path.join(args.run, f"{args.ckpt}.pt")
+    ck_path = checkpoint_path(args.run, args.ckpt)
     net, ck = load_net(ck_path)
     a = ck["args"]
     if args.decoding == "offsets" and not a.get("offset_head"):
