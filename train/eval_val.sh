@@ -26,10 +26,10 @@ import sys
 import torch
 import yaml
 sys.path.insert(0, "train")
-from export import checkpoint_path, decoding_section
+from export import checkpoint_path, decoding_rules, decoding_section
 run, ckpt, card_path = sys.argv[1:]
 a = torch.load(checkpoint_path(run, ckpt), weights_only=False, map_location="cpu")["args"]
-rules = ["log_parabola", "modulated_log_parabola"] + (["offsets"] if a.get("offset_head") else [])
+rules = decoding_rules(a)
 card = yaml.safe_load(open(card_path))
 for rule in rules:
     card["output"]["decoding"] = decoding_section(rule, a["sigma"], a.get("offset_radius"))

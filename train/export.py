@@ -139,6 +139,14 @@ def model_extent(info, obj_id):
             "size": [float(m["size_x"]), float(m["size_y"]), float(m["size_z"])]}
 
 
+DECODING_RULES = ("log_parabola", "modulated_log_parabola", "offsets")
+
+
+def decoding_rules(a):
+    """The card decoding rules a network of run args `a` supports (offsets only with an offset head)."""
+    return [r for r in DECODING_RULES if r != "offsets" or a.get("offset_head")]
+
+
 def decoding_section(rule, sigma, radius=None):
     """The card's `output.decoding` (the rules of geometry.decode_by_rule)."""
     if rule == "modulated_log_parabola":
@@ -250,7 +258,7 @@ def main(argv=None):
     ap.add_argument("--data-note", default="")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--decoding", default="log_parabola",
-                    choices=["log_parabola", "modulated_log_parabola", "offsets"],
+                    choices=DECODING_RULES,
                     help="the card's heatmap decoding rule (modulated: DARK's blur of the training sigma first; "
                          "offsets: the argmax cell plus the offset head's vector, for a network with one)")
     args = ap.parse_args(argv)
@@ -258,7 +266,7 @@ def main(argv=None):
     ck_path = checkpoint_path(args.run, args.ckpt)
     net, ck = load_net(ck_path)
     a = ck["args"]
-    if args.decoding == "offsets" and not a.get("offset_head"):
+    if args.decoding not in decoding_rules(a):
         sys.exit("--decoding offsets needs a network trained with --offset-head")
     objects, C, obj_src = D.load_objects(a["data"])
     assert C == ck["channels"], (C, ck["channels"])
