@@ -30,7 +30,8 @@ DATA=${DATA:-/tmp/testbed}
 EPOCHS=${EPOCHS:-60}
 SPE=${SPE:-10000}
 STINT_MINUTES=${STINT_MINUTES:-60}
-RECIPE=${RECIPE:-"--arch lite0-fpn --lr 1e-3 --backbone-lr 2e-4"}
+# shellcheck source=train/recipe.sh
+source train/recipe.sh
 SCENES=${SCENES:-200}
 SYNTH_CMD="metapose synth --out $DATA --split train --scenes $SCENES --images-per-scene 25 --seed 2000 --models models"
 CKPT=train/checkpoints/$NAME-last.pt
@@ -52,7 +53,7 @@ elif [ -f "$CKPT" ] || [ -n "${FROM:-}" ]; then
   resume="--resume"
 fi
 nice -n 5 "$PY" train/train.py --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --samples-per-epoch "$SPE" \
-  --batch 16 --fg-weight 10 --warmup-steps 300 --schedule wsd --anneal-frac 0.15 --val-max 400 \
+  $RECIPE_STEP --anneal-frac 0.15 --val-max 400 \
   --train-eval 400 --ckpt-minutes 10 --stop-after-minutes "$STINT_MINUTES" --no-export --seed 2026 \
   $RECIPE $resume ${EXTRA:-} >> "train/logs/$NAME.log" 2>&1
 # The committed copy drops the AdamW moments (2/3 of the file): weights, schedule position, RNG

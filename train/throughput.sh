@@ -2,15 +2,17 @@
 # Training throughput of the long run's recipe under the CPU settings that decide it: torch
 # threads (1 or 2), OpenMP wait policy (PASSIVE, as train/long.sh sets, or ACTIVE spinning) and
 # data-loader processes (1, or 0 = crops made in the training process). Each setting trains
-# STEPS steps from CKPT's weights (batch 16, fp32, channels_last, same data and loss as
-# train/long.sh) into a scratch directory, ROUNDS times in interleaved order so that a noisy
+# STEPS steps from CKPT's weights with train/long.sh's recipe (train/recipe.sh; fp32,
+# channels_last) into a scratch directory, ROUNDS times in interleaved order so that a noisy
 # machine's drift hits every setting alike; prints the median crops/s of each setting over its
 # logged intervals (the first interval of every run, the warm-up, left out). Nothing is kept.
-#   train/throughput.sh                         # defaults below, ~2 min per run
+#   train/throughput.sh                         # defaults below, about 70 s per run of 50 steps on a Zen 1-class CPU
 #   DATA=/tmp/testbed600 STEPS=60 ROUNDS=2 train/throughput.sh
 # Stop any training first: two jobs on the 2 cores measure each other.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# shellcheck source=train/recipe.sh
+source train/recipe.sh
 PY=${PY:-/work/trainvenv/bin/python}
 DATA=${DATA:-/tmp/testbed600}
 CKPT=${CKPT:-train/checkpoints/long600-lite0-fpn-last.pt}
@@ -25,8 +27,7 @@ for round in $(seq "$ROUNDS"); do
     IFS=: read -r policy threads workers <<< "$s"
     out=$SCRATCH/$s-$round
     OMP_WAIT_POLICY=$policy nice -n 5 "$PY" train/train.py --data "$DATA" --out "$out" --init "$CKPT" \
-      --epochs 1000 --samples-per-epoch 10000 --batch 16 --fg-weight 10 --warmup-steps 300 \
-      --schedule wsd --arch lite0-fpn --lr 1e-3 --backbone-lr 2e-4 --precision fp32 \
+      --epochs 1000 --samples-per-epoch 10000 $RECIPE_STEP $RECIPE --precision fp32 \
       --threads "$threads" --workers "$workers" --max-steps "$STEPS" --log-every 10 --no-export \
       --ckpt-minutes 1000 > "$out.log" 2>&1 || { echo "$s round $round failed:"; tail -5 "$out.log"; exit 1; }
     echo "round $round $s: $(grep -o '[0-9.]* img/s' "$out.log" | tail -n +2 | cut -d' ' -f1 | xargs)"
