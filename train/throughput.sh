@@ -6,7 +6,7 @@
 # channels_last) into a scratch directory, ROUNDS times in interleaved order so that a noisy
 # machine's drift hits every setting alike; prints the median crops/s of each setting over its
 # logged intervals (the first interval of every run, the warm-up, left out). Nothing is kept.
-#   train/throughput.sh                         # defaults below, about 70 s per run of 50 steps on a Zen 1-class CPU
+#   train/throughput.sh                         # defaults below, about 2 min per run of 50 steps on a Zen 1-class CPU
 #   DATA=/tmp/testbed600 STEPS=60 ROUNDS=2 train/throughput.sh
 # Stop any training first: two jobs on the 2 cores measure each other.
 set -euo pipefail
