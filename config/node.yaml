@@ -83,6 +83,10 @@ metapose:
     # for a burst of unscored frames to reach a slow subscriber).
     input_depth: 5
     output_depth: 100
+    # Complete frames that may wait while the network is busy: 1, the newest frame wins and
+    # latency never builds up; N > 1 keeps the N newest in arrival order (every frame of a
+    # burst scored, later). A frame pushed out is reported unscored as stale_frame.
+    frame_queue_depth: 1
     # onnxruntime intra-op threads.
     threads: 2
     # Publish ~/overlay/compressed (JPEG: box in verdict colour, keypoints, pose axes).

@@ -13,7 +13,7 @@ mod common;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use common::live::{drive, drive_topics, messages, replay_demo, PLAYED};
+use common::live::{drive, drive_topics, messages, replay_demo, LOSSLESS, PLAYED};
 use metapose::bag::{BagOptions, BagReader, BagWriter};
 use metapose::detector::risk::RiskTarget;
 use metapose::detector::DetectorFile;
@@ -150,8 +150,7 @@ fn node_with_full_answers_like_replay_full() {
         &["-p", "full:=true", "-p", "detectors:=config/detectors-full"],
         &["--full", "--detectors", "config/detectors-full"],
         // Five renders per frame on a 2-core CI machine beside the other tests (p99 latency
-        // near 1 s when the cores are shared): slower input, so that the newest-frame-wins
-        // mailbox drops nothing.
+        // near 1.5 s when the cores are shared): slower input keeps the frame queue short.
         "0.15",
     );
 }
@@ -202,6 +201,8 @@ fn node_with_segmenter_masks_answers_like_replay() {
         &[
             "-p",
             "image_transport:=compressed",
+            "-p",
+            LOSSLESS,
             "-p",
             "full:=true",
             "-p",
@@ -260,7 +261,7 @@ fn node_answers_like_replay(
 ) -> BTreeMap<u64, Vec<PoseFailureArray>> {
     let dir = tmp(name);
     let demo = common::repo().join("bags/demo.mcap");
-    let mut params = vec!["-p", "image_transport:=compressed"];
+    let mut params = vec!["-p", "image_transport:=compressed", "-p", LOSSLESS];
     params.extend_from_slice(node_params);
     let (summary, recorded) = drive(&dir, &demo, &params, rate);
     assert_eq!(summary["received"]["image"], 100, "{summary}");

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-use common::live::{drive, messages};
+use common::live::{drive, messages, LOSSLESS};
 use metapose::ros::msgs::metapose_msgs::PoseFailureArray;
 use serde_json::Value;
 
@@ -237,6 +237,8 @@ fn the_node_runs_the_second_network_and_answers_like_replay() {
         &[
             "-p",
             "image_transport:=compressed",
+            "-p",
+            LOSSLESS,
             "-p",
             &model,
             "-p",

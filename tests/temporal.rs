@@ -195,7 +195,7 @@ fn replay_with_fixed_frame_tracks_the_bag_as_eval_tracked_the_split() {
 #[cfg(feature = "ros2")]
 #[test]
 fn node_with_fixed_frame_fed_a_sequence_bag_answers_like_replay() {
-    use common::live::{drive_topics, messages, PLAYED};
+    use common::live::{drive_topics, messages, LOSSLESS, PLAYED};
     let s = setup();
     let dir = s.dir.join("node");
     std::fs::create_dir_all(&dir).unwrap();
@@ -204,6 +204,8 @@ fn node_with_fixed_frame_fed_a_sequence_bag_answers_like_replay() {
         &dir,
         &s.bag,
         &[
+            "-p",
+            LOSSLESS,
             "-p",
             "fixed_frame:=world",
             "-p",

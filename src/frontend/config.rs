@@ -25,6 +25,7 @@ pub const LIVE_ONLY: &[&str] = &[
     "image_transport",
     "input_depth",
     "output_depth",
+    "frame_queue_depth",
     "overlay",
     "diagnostics_period_s",
     "loopback_only",

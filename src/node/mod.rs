@@ -5,7 +5,8 @@
 //!
 //! Two threads, data flowing one way. The input side (`intake`, on a tokio task with
 //! ros2-client) receives and decodes messages, matches them by stamp ([`crate::sync`]) and hands
-//! frames to the worker through a [`mailbox::Mailbox`] where the newest frame wins. The worker
+//! frames to the worker through a [`mailbox::Mailbox`] where the newest frame wins (or the
+//! `frame_queue_depth` newest wait in order). The worker
 //! (`worker`) owns the [`Pipeline`] and runs exactly what `metapose replay` runs
 //! ([`crate::frontend::frame`], [`crate::frontend::convert`]); the node adds no pipeline code. The output
 //! side (`publish`) publishes what the worker returns, back on the tokio task. Every
@@ -369,7 +370,7 @@ async fn serve(setup: NodeSetup, pipeline: Pipeline) -> Result<NodeSummary, Node
     }
     let mut inputs = select_all(streams);
 
-    let mailbox = Arc::new(Mailbox::new(256));
+    let mailbox = Arc::new(Mailbox::new(p.frame_queue_depth, 256));
     let (done_tx, mut done_rx) = tokio::sync::mpsc::channel::<Done>(16);
     let f = &p.frontend;
     let tracking = f.tracking(&pipeline).zip(shared_tf.clone());

@@ -121,6 +121,10 @@ pub struct NodeParams {
     pub input_depth: usize,
     /// Keep-last depth of the output publishers (`output_depth`).
     pub output_depth: usize,
+    /// Complete frames that may wait for the network (`frame_queue_depth`, at least 1): 1, the
+    /// newest frame wins; N keeps the N newest in arrival order. A frame pushed out is reported
+    /// unscored as `stale_frame`.
+    pub frame_queue_depth: usize,
     /// Publish `~/overlay/compressed` (`overlay`).
     pub overlay: bool,
     /// Period of `/diagnostics`, s (`diagnostics_period_s`, at least 0.05).
@@ -148,6 +152,7 @@ impl Default for NodeParams {
             image_transport: ImageTransport::Raw,
             input_depth: 5,
             output_depth: 100,
+            frame_queue_depth: 1,
             overlay: false,
             diagnostics_period_s: 1.0,
             loopback_only: false,
@@ -177,6 +182,7 @@ impl NodeParams {
             }
             "input_depth" => self.input_depth = count(name, v)?,
             "output_depth" => self.output_depth = count(name, v)?,
+            "frame_queue_depth" => self.frame_queue_depth = count(name, v)?,
             "overlay" => self.overlay = boolean(name, v)?,
             "diagnostics_period_s" => {
                 self.diagnostics_period_s = non_negative(name, v)?.max(0.05);
@@ -305,6 +311,7 @@ mod tests {
             ("image_transport", Value::from("compressed")),
             ("input_depth", Value::from(3)),
             ("output_depth", Value::from(7)),
+            ("frame_queue_depth", Value::from(4)),
             ("overlay", Value::from(true)),
             ("diagnostics_period_s", Value::from(2.0)),
             ("loopback_only", Value::from(true)),
@@ -314,8 +321,10 @@ mod tests {
             assert!(crate::frontend::config::LIVE_ONLY.contains(&name), "{name}");
             p.set(name, &v).unwrap();
         }
-        assert_eq!(crate::frontend::config::LIVE_ONLY.len(), 8);
+        assert_eq!(crate::frontend::config::LIVE_ONLY.len(), 9);
         assert!(p.camera_info_transient_local);
+        assert_eq!(p.frame_queue_depth, 4);
+        assert!(p.set("frame_queue_depth", &Value::from(0)).is_err());
         assert!(p
             .set("camera_info_durability", &Value::from("latched"))
             .is_err());

@@ -156,6 +156,12 @@ pub fn messages<T: RosMessage>(bag: &Path, topic: &str) -> Vec<T> {
         .collect()
 }
 
+/// A node parameter for tests that compare the node with replay: a frame queue as deep as the
+/// test bags are long, so the node scores every frame however slowly the shared cores run it, as
+/// replay does. (At the default depth 1 a frame displaced while the network is busy is reported
+/// as `stale_frame`; `node_live`'s bad-input test covers that.)
+pub const LOSSLESS: &str = "frame_queue_depth:=100";
+
 /// The node's input remappings for the topics `bag from-bop` writes.
 pub const NODE_INPUTS: [&str; 4] = [
     "-r",
