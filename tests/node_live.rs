@@ -7,6 +7,8 @@
 //! - A bag of bad inputs (wrong encoding, short data, K all zeros or NaN, late camera info,
 //!   unknown classes, boxes off the image or NaN, undecodable payloads, a burst faster than the
 //!   network): every reason is counted, the node stays up, the next good frame is scored.
+//! - The same burst into a node whose frame queue is as deep as the burst: every frame scored,
+//!   in arrival order.
 
 mod common;
 
@@ -565,4 +567,51 @@ fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
     let last = status_at(6.0);
     assert!(last.iter().all(|(s, _)| s != "bad_input"), "{last:?}");
     assert!(last.iter().any(|(s, _)| s == "ok"), "{last:?}");
+}
+
+/// With `frame_queue_depth` as deep as a burst, the node scores every frame of it, in arrival
+/// order, however far the burst outruns the network (at the default depth 1 the same burst
+/// drops frames as `stale_frame`: the test above).
+#[test]
+fn a_frame_queue_as_deep_as_a_burst_scores_all_of_it_in_order() {
+    let dir = tmp("node-queue");
+    let (jpeg, info, dets) = demo_frame();
+    let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
+    let raw = Image::rgb8(Header::default(), rgb);
+    let hdr = |i: u64| Header {
+        stamp: Time::from_nanos(1_800_000_000_000_000_000 + i * 10_000_000),
+        frame_id: "camera".into(),
+    };
+    let bag_path = dir.join("burst.mcap");
+    let mut bag = BagWriter::create(&bag_path, BagOptions::default()).unwrap();
+    let ci = bag.channel::<CameraInfo>("/camera/camera_info").unwrap();
+    let im = bag.channel::<Image>("/camera/image_raw").unwrap();
+    let de = bag.channel::<Detection2DArray>("/detections").unwrap();
+    let t0 = 1_000_000_000u64;
+    let mut info = info.clone();
+    info.header = hdr(0);
+    bag.write(ci, t0, &info).unwrap();
+    let burst = 12;
+    for i in 0..burst {
+        // 1 ms apart in playback, 10 ms apart in stamp.
+        let log = t0 + 1_000_000 * (i + 1);
+        let mut image = raw.clone();
+        image.header = hdr(i);
+        bag.write(im, log, &image).unwrap();
+        let mut d = dets.clone();
+        d.header = hdr(i);
+        bag.write(de, log, &d).unwrap();
+    }
+    bag.finish().unwrap();
+
+    let (summary, recorded) = drive(&dir, &bag_path, &["-p", "frame_queue_depth:=12"], "1.0");
+    assert_eq!(summary["received"]["image"], burst, "{summary}");
+    assert_eq!(summary["frames_scored"], burst, "{summary}");
+    assert_eq!(summary["problems"], serde_json::json!({}), "{summary}");
+    let published: Vec<u64> = messages::<PoseFailureArray>(&recorded, "/metapose/pose_failures")
+        .iter()
+        .map(|m| m.header.stamp.to_nanos())
+        .collect();
+    let expected: Vec<u64> = (0..burst).map(|i| hdr(i).stamp.to_nanos()).collect();
+    assert_eq!(published, expected, "every frame, in arrival order");
 }
