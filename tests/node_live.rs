@@ -16,7 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use common::live::{drive, drive_topics, messages, replay_demo, LOSSLESS, PLAYED};
-use metapose::bag::{BagOptions, BagReader, BagWriter};
+use metapose::bag::{BagOptions, BagReader, BagWriter, ChannelId};
 use metapose::detector::risk::RiskTarget;
 use metapose::detector::DetectorFile;
 use metapose::ros::msgs::builtin_interfaces::Time;
@@ -395,36 +395,69 @@ fn demo_frame() -> (CompressedImage, CameraInfo, Detection2DArray) {
     (img.unwrap(), info.unwrap(), dets.unwrap())
 }
 
+/// The demo bag's first frame with its JPEG decoded: an rgb8 image, its camera info and its
+/// detections.
+fn demo_raw_frame() -> (Image, CameraInfo, Detection2DArray) {
+    let (jpeg, info, dets) = demo_frame();
+    let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
+    (Image::rgb8(Header::default(), rgb), info, dets)
+}
+
+/// A bag being written on the node's raw input topics (`/camera/camera_info`,
+/// `/camera/image_raw`, `/detections`).
+struct InputBag {
+    bag: BagWriter,
+    camera_info: ChannelId,
+    image: ChannelId,
+    detections: ChannelId,
+}
+
+impl InputBag {
+    fn create(path: &Path) -> Self {
+        let mut bag = BagWriter::create(path, BagOptions::default()).unwrap();
+        Self {
+            camera_info: bag.channel::<CameraInfo>("/camera/camera_info").unwrap(),
+            image: bag.channel::<Image>("/camera/image_raw").unwrap(),
+            detections: bag.channel::<Detection2DArray>("/detections").unwrap(),
+            bag,
+        }
+    }
+
+    /// `template` with `header` and intrinsics `k` (px, row-major 3×3), at playback time `log` ns.
+    fn info(&mut self, template: &CameraInfo, header: Header, k: [f64; 9], log: u64) {
+        let mut i = template.clone();
+        i.header = header;
+        i.k = k;
+        self.bag.write(self.camera_info, log, &i).unwrap();
+    }
+
+    /// `image` and `detections`, both stamped `header`, at playback time `log` ns.
+    fn frame(&mut self, header: Header, image: &Image, detections: &Detection2DArray, log: u64) {
+        let mut image = image.clone();
+        image.header = header.clone();
+        let mut d = detections.clone();
+        d.header = header;
+        self.bag.write(self.image, log, &image).unwrap();
+        self.bag.write(self.detections, log, &d).unwrap();
+    }
+}
+
 #[test]
 fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
     let dir = tmp("node-bad");
-    let (jpeg, info, dets) = demo_frame();
-    let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
-    let raw = Image::rgb8(Header::default(), rgb);
+    let (raw, info, dets) = demo_raw_frame();
     let stamp = |s: f64| Time::from_nanos(1_800_000_000_000_000_000 + (s * 1e9) as u64);
     let hdr = |s: f64| Header {
         stamp: stamp(s),
         frame_id: "camera".into(),
     };
     let bag_path = dir.join("bad.mcap");
-    let mut bag = BagWriter::create(&bag_path, BagOptions::default()).unwrap();
-    let ci = bag.channel::<CameraInfo>("/camera/camera_info").unwrap();
-    let im = bag.channel::<Image>("/camera/image_raw").unwrap();
-    let de = bag.channel::<Detection2DArray>("/detections").unwrap();
+    let mut bag = InputBag::create(&bag_path);
     let mut log_ns = 1_000_000_000u64;
-    let put_info = |bag: &mut BagWriter, s: f64, k: [f64; 9], log: u64| {
-        let mut i = info.clone();
-        i.header = hdr(s);
-        i.k = k;
-        bag.write(ci, log, &i).unwrap();
-    };
-    let frame = |bag: &mut BagWriter, s: f64, image: &Image, d: &Detection2DArray, log: u64| {
-        let mut image = image.clone();
-        image.header = hdr(s);
-        let mut d = d.clone();
-        d.header = hdr(s);
-        bag.write(im, log, &image).unwrap();
-        bag.write(de, log, &d).unwrap();
+    let put_info =
+        |bag: &mut InputBag, s: f64, k: [f64; 9], log: u64| bag.info(&info, hdr(s), k, log);
+    let frame = |bag: &mut InputBag, s: f64, image: &Image, d: &Detection2DArray, log: u64| {
+        bag.frame(hdr(s), image, d, log)
     };
     let step = 200_000_000u64; // 0.2 s of playback between frames: the network keeps up.
                                // 0.0: a good frame.
@@ -467,11 +500,12 @@ fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
     frame(&mut bag, 0.5, &raw, &odd, log_ns);
     log_ns += step;
     // 0.6: a payload that is not an Image at all, and detections that find no image.
-    bag.write_payload(im, log_ns, &[0, 1, 0, 0, 7, 7, 7])
+    bag.bag
+        .write_payload(bag.image, log_ns, &[0, 1, 0, 0, 7, 7, 7])
         .unwrap();
     let mut orphan = dets.clone();
     orphan.header = hdr(0.6);
-    bag.write(de, log_ns, &orphan).unwrap();
+    bag.bag.write(bag.detections, log_ns, &orphan).unwrap();
     log_ns += step;
     // 3.0: camera info is 2.5 s old: too late.
     frame(&mut bag, 3.0, &raw, &dets, log_ns);
@@ -491,7 +525,7 @@ fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
     // 6.0: a good frame after all of it.
     put_info(&mut bag, 6.0, info.k, log_ns);
     frame(&mut bag, 6.0, &raw, &dets, log_ns);
-    bag.finish().unwrap();
+    bag.bag.finish().unwrap();
 
     let (summary, recorded) = drive(&dir, &bag_path, &[], "1.0");
     let problems = &summary["problems"];
@@ -575,36 +609,28 @@ fn bad_inputs_are_counted_and_the_next_good_frame_is_scored() {
 #[test]
 fn a_frame_queue_as_deep_as_a_burst_scores_all_of_it_in_order() {
     let dir = tmp("node-queue");
-    let (jpeg, info, dets) = demo_frame();
-    let rgb = image::load_from_memory(&jpeg.data).unwrap().to_rgb8();
-    let raw = Image::rgb8(Header::default(), rgb);
+    let (raw, info, dets) = demo_raw_frame();
     let hdr = |i: u64| Header {
         stamp: Time::from_nanos(1_800_000_000_000_000_000 + i * 10_000_000),
         frame_id: "camera".into(),
     };
     let bag_path = dir.join("burst.mcap");
-    let mut bag = BagWriter::create(&bag_path, BagOptions::default()).unwrap();
-    let ci = bag.channel::<CameraInfo>("/camera/camera_info").unwrap();
-    let im = bag.channel::<Image>("/camera/image_raw").unwrap();
-    let de = bag.channel::<Detection2DArray>("/detections").unwrap();
+    let mut bag = InputBag::create(&bag_path);
     let t0 = 1_000_000_000u64;
-    let mut info = info.clone();
-    info.header = hdr(0);
-    bag.write(ci, t0, &info).unwrap();
+    bag.info(&info, hdr(0), info.k, t0);
     let burst = 12;
     for i in 0..burst {
-        // 1 ms apart in playback, 10 ms apart in stamp.
-        let log = t0 + 1_000_000 * (i + 1);
-        let mut image = raw.clone();
-        image.header = hdr(i);
-        bag.write(im, log, &image).unwrap();
-        let mut d = dets.clone();
-        d.header = hdr(i);
-        bag.write(de, log, &d).unwrap();
+        // 20 ms apart in playback (several frames per network run), 10 ms apart in stamp.
+        bag.frame(hdr(i), &raw, &dets, t0 + 20_000_000 * (i + 1));
     }
-    bag.finish().unwrap();
+    bag.bag.finish().unwrap();
 
-    let (summary, recorded) = drive(&dir, &bag_path, &["-p", "frame_queue_depth:=12"], "1.0");
+    let (summary, recorded) = drive(
+        &dir,
+        &bag_path,
+        &["-p", "frame_queue_depth:=12", "-p", "input_depth:=12"],
+        "1.0",
+    );
     assert_eq!(summary["received"]["image"], burst, "{summary}");
     assert_eq!(summary["frames_scored"], burst, "{summary}");
     assert_eq!(summary["problems"], serde_json::json!({}), "{summary}");
