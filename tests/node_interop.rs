@@ -197,6 +197,8 @@ fn rclpy_and_cyclone_drive_the_node_and_read_its_outputs() {
             "overlay:=true",
             "-p",
             "gate_translation:=false",
+            "-p",
+            common::live::LOSSLESS,
             "-r",
             "image:=/camera/image_raw",
             "-r",

@@ -515,7 +515,7 @@ def main():
         info_pub.publish(info)
         image_pub.publish(img)
         det_writer.write(dets)
-        # 4 Hz: the node keeps up, nothing needs dropping.
+        # 4 Hz; the test's node queues frames (frame_queue_depth), so a slow machine drops none.
         t_next = time.monotonic() + 0.25
         while time.monotonic() < t_next:
             rclpy.spin_once(node, timeout_sec=0.02)
