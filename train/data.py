@@ -25,6 +25,10 @@ class ObjectSpec:
     keypoints_mm: np.ndarray  # K x 3
     channel_start: int
     diameter: float
+    # The object's discrete symmetries other than the identity (BOP `symmetries_discrete`), each
+    # (R 3 x 3, t 3 mm) in the model frame: pose (R_gt, t_gt) looks the same as
+    # (R_gt R_s, R_gt t_s + t_gt).
+    symmetries: tuple = ()
 
     @property
     def channel_count(self):
@@ -39,6 +43,17 @@ def models_info(data_root, fallback_dir="/work/main/models"):
     return json.load(open(path))
 
 
+def discrete_symmetries(entry):
+    """The non-identity `symmetries_discrete` of a models_info entry (4 x 4 row-major, mm) as
+    (R, t) pairs."""
+    out = []
+    for m in entry.get("symmetries_discrete", []):
+        m = np.asarray(m, dtype=np.float64).reshape(4, 4)
+        if not np.allclose(m, np.eye(4)):
+            out.append((m[:3, :3], m[:3, 3]))
+    return tuple(out)
+
+
 def load_objects(data_root, fallback="/work/main/models/objects.yaml"):
     """Objects and keypoints, in channel order (sorted by object id, model-card keypoint order).
 
@@ -51,8 +66,9 @@ def load_objects(data_root, fallback="/work/main/models/objects.yaml"):
     objs, start = [], 0
     for o in sorted(card["objects"], key=lambda o: int(o["id"])):
         kp = np.asarray(o["keypoints_mm"], dtype=np.float64).reshape(-1, 3)
+        entry = info[str(o["id"])]
         objs.append(ObjectSpec(int(o["id"]), str(o.get("name", o["id"])), kp, start,
-                               float(info[str(o["id"])]["diameter"])))
+                               float(entry["diameter"]), discrete_symmetries(entry)))
         start += len(kp)
     return objs, start, src
 
@@ -296,6 +312,15 @@ class CropMaker:
         uv, z = geo.project(o.keypoints_mm, inst.R, inst.t, inst.K)
         return uv, z
 
+    def twin_uvs(self, inst):
+        """The keypoints' image positions (K x 2, px) under the ground-truth pose and under each
+        of its symmetric twins (the object's discrete symmetries): the ground truth first."""
+        o = self.objects[inst.obj_id]
+        uvs = [self.keypoints_uv(inst)[0]]
+        for rs, ts in o.symmetries:
+            uvs.append(geo.project(o.keypoints_mm, inst.R @ rs, inst.R @ ts + inst.t, inst.K)[0])
+        return uvs
+
     def crop_box(self, inst, rng=None):
         if rng is None:
             cx, cy, w, h = geo.box_center_size(inst.bbox_visib)
@@ -305,6 +330,12 @@ class CropMaker:
 
     def make(self, inst, rng=None, augment=False, donor=None):
         """One sample: (input 3xNxN, target KxMxM, channel_start, crop (ox, oy, S), kp uv)."""
+        x, tgts, c0, crop, uvs = self.make_twins(inst, rng, augment, donor)
+        return x, tgts[0], c0, crop, uvs[0]
+
+    def make_twins(self, inst, rng=None, augment=False, donor=None):
+        """As `make`, with the targets (T x K x M x M) and keypoints (T x K x 2) of the ground
+        truth and of its symmetric twins (`twin_uvs`; T = 1 for an object without symmetries)."""
         img = self.cache.get(inst.rgb_path)
         ox, oy, side = self.crop_box(inst, rng if augment else None)
         crop = geo.resample_crop(img, ox, oy, side, self.N)
@@ -313,33 +344,42 @@ class CropMaker:
             crop = photometric(crop, rng)
             if rng.random() < 0.3:
                 crop = gaussian_blur(crop, rng.uniform(0.5, 1.5))
-        uv, _ = self.keypoints_uv(inst)
-        hx = geo.image_to_grid(uv[:, 0], ox, side, self.M)
-        hy = geo.image_to_grid(uv[:, 1], oy, side, self.M)
-        tgt = geo.gaussian_targets(np.stack([hx, hy], 1), self.M, self.sigma)
+        uvs = np.stack(self.twin_uvs(inst))
+        tgts = np.stack([geo.gaussian_targets(np.stack([geo.image_to_grid(uv[:, 0], ox, side, self.M),
+                                                        geo.image_to_grid(uv[:, 1], oy, side, self.M)], 1),
+                                              self.M, self.sigma) for uv in uvs])
         o = self.objects[inst.obj_id]
-        return normalise(crop), tgt, o.channel_start, (ox, oy, side), uv
+        return normalise(crop), tgts, o.channel_start, (ox, oy, side), uvs
 
-    def batch_compact(self, insts, rng, augment=True):
+    def batch_compact(self, insts, rng, augment=True, twins=False):
         """Inputs B x 3 x N x N, per-sample targets B x Kmax x M x M, their channels B x Kmax
         (-1 = padding; expand with `expand_targets`) and the keypoints' continuous heatmap
-        positions B x Kmax x 2 (hx, hy; the offset head's targets)."""
+        positions B x Kmax x 2 (hx, hy; the offset head's targets). With `twins`, targets and
+        positions carry a twin axis after the batch (B x T x Kmax x M x M, B x T x Kmax x 2): the
+        ground truth, then its symmetric twins (`make_twins`), an object with fewer symmetries
+        than T - 1 repeating its ground truth; the same crops and augmentation either way."""
         B = len(insts)
         kmax = max(o.channel_count for o in self.objects.values())
+        T = 1 + max(len(o.symmetries) for o in self.objects.values()) if twins else 1
         x = np.empty((B, 3, self.N, self.N), np.float32)
-        g = np.zeros((B, kmax, self.M, self.M), np.float32)
+        g = np.zeros((B, T, kmax, self.M, self.M), np.float32)
         chan = np.full((B, kmax), -1, np.int64)
-        pos = np.zeros((B, kmax, 2), np.float32)
+        pos = np.zeros((B, T, kmax, 2), np.float32)
         for b, inst in enumerate(insts):
             # occluder texture source: the image of a random instance of the same batch
             # (deterministic in the batch RNG, so a resumed run draws the same crops)
             donor = self.cache.get(insts[int(rng.integers(B))].rgb_path) if augment else None
-            xi, ti, c0, (ox, oy, side), uv = self.make(inst, rng, augment, donor)
+            xi, ti, c0, (ox, oy, side), uvs = self.make_twins(inst, rng, augment, donor)
             x[b] = xi
-            g[b, :len(ti)] = ti
-            chan[b, :len(ti)] = np.arange(c0, c0 + len(ti))
-            pos[b, :len(ti), 0] = geo.image_to_grid(uv[:, 0], ox, side, self.M)
-            pos[b, :len(ti), 1] = geo.image_to_grid(uv[:, 1], oy, side, self.M)
+            k = ti.shape[1]
+            chan[b, :k] = np.arange(c0, c0 + k)
+            for t in range(T):
+                j = t if t < len(ti) else 0
+                g[b, t, :k] = ti[j]
+                pos[b, t, :k, 0] = geo.image_to_grid(uvs[j][:, 0], ox, side, self.M)
+                pos[b, t, :k, 1] = geo.image_to_grid(uvs[j][:, 1], oy, side, self.M)
+        if not twins:
+            g, pos = g[:, 0], pos[:, 0]
         return x, g, chan, pos
 
     def batch(self, insts, rng, augment=True):

@@ -227,7 +227,9 @@ def write_card(path, onnx_path, ck, check, objects, obj_src, synth_command, data
             "optimiser": optimiser_text(a),
             "loss": (f"MSE on the channels of the crop's object only, pixels with target > 0.1 weighted "
                      f"1 + {a.get('fg_weight', 0.0)}"
-                     + (f", summed over the {a['stacks']} stack(s)" if a.get("arch", "hourglass") == "hourglass" else "")),
+                     + (f", summed over the {a['stacks']} stack(s)" if a.get("arch", "hourglass") == "hourglass" else "")
+                     + ("; an object with discrete symmetries (symmetries_discrete) supervised by the twin of its "
+                        "ground truth nearest the prediction (min-of-twins)" if a.get("symmetric_targets") else "")),
             "precision": a.get("precision_used", "bf16 autocast, channels_last" if not a["no_bf16"] else "fp32"),
             "augmentation": "detector-like box noise on bbox_visib (centre N(0, 0.07 size), size x exp(N(0, 0.08)) "
                             "clipped +-15 %, +-5 % per axis; 10 % worse: 0.2 size, +-35 %), occluder patches "

@@ -126,6 +126,40 @@ def test_offset_loss_zero_on_targets():
     assert abs(float(offset_l1(torch.zeros(1, 2 * C, 32, 32), pos, chan, 2.0)) - want) < 1e-5
 
 
+def test_symmetric_twins_and_nearest_twin():
+    """A half-turn about the model z axis maps keypoint (x, y, z) to (-x, -y, z): the twin's
+    projections are those of the mirrored keypoints; the loss picks the twin a prediction drawn
+    from, and the ground truth for an object without symmetries."""
+    import data as D
+    from train import nearest_twins
+    half_turn = [-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
+    assert D.discrete_symmetries({"symmetries_discrete": [np.eye(4).ravel().tolist()]}) == ()
+    (rs, ts), = D.discrete_symmetries({"symmetries_discrete": [half_turn]})
+    kp = np.array([[30.0, 0.0, 10.0], [0.0, -20.0, 0.0], [10.0, 10.0, -5.0]])
+    sym = D.ObjectSpec(6, "box", kp, 0, 80.0, ((rs, ts),))
+    plain = D.ObjectSpec(1, "can", kp, 3, 80.0)
+    maker = D.CropMaker([sym, plain], 6, 128, 32, 1.25)
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    R = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # 90° about the optical axis
+    t = np.array([10.0, -5.0, 600.0])
+    inst = D.Instance("", 0, 0, 0, 6, R, t, K, (300, 220, 40, 40), 1.0)
+    gt, twin = maker.twin_uvs(inst)
+    want, _ = geo.project(kp * np.array([-1.0, -1.0, 1.0]), R, t, K)
+    assert np.allclose(twin, want) and not np.allclose(gt, twin)
+    assert len(maker.twin_uvs(D.Instance("", 0, 0, 0, 1, R, t, K, (0, 0, 9, 9), 1.0))) == 1
+    # targets of both twins; a prediction equal to the twin's targets picks the twin
+    hxy = [np.stack([geo.image_to_grid(uv[:, 0], 300.0, 40.0, 32), geo.image_to_grid(uv[:, 1], 220.0, 40.0, 32)], 1)
+           for uv in (gt, twin)]
+    tg = np.stack([geo.gaussian_targets(h, 32, 1.25) for h in hxy]).astype(np.float32)
+    g = torch.from_numpy(np.stack([tg, tg[[0, 0]]]))  # sample 0: symmetric; 1: its GT twice
+    pos = torch.from_numpy(np.stack([np.stack(hxy), np.stack([hxy[0], hxy[0]])]).astype(np.float32))
+    chan = torch.tensor([[0, 1, 2], [3, 4, 5]])
+    pred, _ = D.expand_targets(torch.stack([g[0, 1], g[1, 0]]), chan, 6)
+    gs, ps, share = nearest_twins(pred, g, pos, chan, 6, fg_weight=10.0)
+    assert torch.equal(gs[0], g[0, 1]) and torch.equal(gs[1], g[1, 0]) and torch.equal(ps[0], pos[0, 1])
+    assert share == 0.5
+
+
 if __name__ == "__main__":
     test_resample_matches_grid_sample_and_mapping()
     test_heatmap_mapping_roundtrip()
@@ -134,4 +168,5 @@ if __name__ == "__main__":
     test_dark_decode_subpixel()
     test_offset_targets_decode_exactly()
     test_offset_loss_zero_on_targets()
+    test_symmetric_twins_and_nearest_twin()
     print("geometry tests passed")

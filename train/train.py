@@ -72,6 +72,9 @@ def parse_args(argv=None):
     ap.add_argument("--backbone-lr", type=float, default=0.0,
                     help="learning rate of a pretrained backbone (0 = --lr)")
     ap.add_argument("--no-pretrained", action="store_true", help="lite0-fpn from random weights")
+    ap.add_argument("--symmetric-targets", action="store_true",
+                    help="supervise an object with discrete symmetries (BOP symmetries_discrete) by the "
+                         "symmetric twin of its ground truth nearest the network's prediction (min-of-twins loss)")
     ap.add_argument("--offset-head", action="store_true",
                     help="lite0-fpn: add a per-keypoint (dx, dy) offset head, L1 within --offset-radius cells")
     ap.add_argument("--offset-weight", type=float, default=0.01, help="weight of the offset L1 loss")
@@ -127,6 +130,25 @@ def offset_l1(off, pos, chan, radius):
     return (err * w).sum() / w.sum().clamp(min=1)
 
 
+@torch.no_grad()
+def nearest_twins(pred, g, pos, chan, C, fg_weight=0.0):
+    """Per sample, the twin (ground truth or a symmetric twin) whose targets the prediction is
+    nearest by the heatmap loss: (g B x T x Kmax x M x M, pos B x T x Kmax x 2) ->
+    (B x Kmax x M x M, B x Kmax x 2) of the chosen twins, and the share of samples whose twin
+    is not the ground truth."""
+    B, T = g.shape[:2]
+    errs = []
+    for t in range(T):
+        y, mask = D.expand_targets(g[:, t], chan, C)
+        err = (pred - y.to(pred.device)) ** 2
+        if fg_weight:
+            err = err * (1.0 + fg_weight * (y.to(pred.device) > 0.1).to(err.dtype))
+        errs.append((err.mean(dim=(2, 3)) * mask.to(pred.device)).sum(dim=1))
+    pick = torch.stack(errs, 1).argmin(dim=1).cpu()
+    rows = torch.arange(B)
+    return g[rows, pick], pos[rows, pick], float((pick > 0).float().mean())
+
+
 def masked_mse(pred, target, mask, fg_weight=0.0):
     """MSE over the channels of each crop's object only (mask B x C); pixels where the target
     exceeds 0.1 weigh 1 + fg_weight (gets the network off the all-zero plateau far sooner)."""
@@ -153,7 +175,7 @@ class Validator:
             o = maker.objects[inst.obj_id]
             uv, z = maker.keypoints_uv(inst)
             vis = D.keypoint_visibility(inst, uv, z, o.diameter)
-            self.items.append((inst, uv, vis))
+            self.items.append((inst, np.stack(maker.twin_uvs(inst)), vis))
         self.noisy_boxes = [maker.crop_box(inst, np.random.default_rng([args.seed, 13, n]))
                             for n, inst in enumerate(val)]
         self.batch = args.batch
@@ -163,14 +185,16 @@ class Validator:
         """`net`: the network (or any callable with eval()/train() mapping an NCHW batch to
         heatmaps); `decode`: heatmaps (K x M x M) -> (positions K x 2, peaks K). A network with
         an offset head is decoded by its offsets (`geo.decode_heatmaps_offsets`); `decode` on
-        its heatmaps alone then gives the extra entries "gt_box_heatmap" / "noisy_box_heatmap"."""
+        its heatmaps alone then gives the extra entries "gt_box_heatmap" / "noisy_box_heatmap".
+        Each entry has a symmetry-aware twin "<entry>_sym": errors against the ground truth's
+        symmetric twin (the object's discrete symmetries) nearest the prediction, by mean error;
+        equal to the entry for objects without symmetries."""
         net.eval()
         res = {}
         for mode in ("gt_box", "noisy_box"):
-            if has_offsets(net):
-                res[mode], res[mode + "_heatmap"] = self._run_mode(net, use_bf16, mode, decode)
-            else:
-                res[mode], = self._run_mode(net, use_bf16, mode, decode)
+            names = [mode, mode + "_heatmap"] if has_offsets(net) else [mode]
+            for name, (raw, sym) in zip(names, self._run_mode(net, use_bf16, mode, decode)):
+                res[name], res[name + "_sym"] = raw, sym
         res["n_instances"] = len(self.items)
         net.train()
         return res
@@ -178,9 +202,10 @@ class Validator:
     def _run_mode(self, net, use_bf16, mode, decode):
         """The metrics of one box mode ("gt_box" / "noisy_box"): by `decode` on the heatmaps or,
         for a network with an offset head, by its offsets and then by `decode` (one forward
-        pass for both)."""
+        pass for both); each as (metrics against the ground truth, symmetry-aware metrics)."""
         by_offsets = has_offsets(net)
-        found = [([], [], [], []) for _ in range(1 + by_offsets)]  # errors, confidences, vis, occl.
+        # per decoding: errors, symmetry-aware errors, confidences, visibility, occlusion
+        found = [([], [], [], [], []) for _ in range(1 + by_offsets)]
         for b0 in range(0, len(self.items), self.batch):
             chunk = self.items[b0:b0 + self.batch]
             xs, crops = [], []
@@ -209,15 +234,22 @@ class Validator:
                     decoded.insert(0, geo.decode_heatmaps_offsets(
                         h, off[n, c0:c1].reshape(o.channel_count, 2, *h.shape[-2:])))
                 ox, oy, side = crops[n]
-                for (pos, peak), (errs, confs, viss, occl) in zip(decoded, found):
+                for (pos, peak), (errs, errs_sym, confs, viss, occl) in zip(decoded, found):
                     pu = geo.grid_to_image(pos[:, 0], ox, side, self.maker.M)
                     pv = geo.grid_to_image(pos[:, 1], oy, side, self.maker.M)
-                    e = np.hypot(pu - uv[:, 0], pv - uv[:, 1])
+                    e_twins = np.hypot(pu - uv[:, :, 0], pv - uv[:, :, 1])  # twins x K
+                    e = e_twins[0]
                     errs.append(e)
+                    errs_sym.append(e_twins[int(np.argmin(e_twins.mean(axis=1)))])
                     confs.append(peak)
                     viss.append(vis)
                     occl.append(np.full(len(e), 1.0 - inst.visib_fract))
-        return [self._metrics(*(np.concatenate(a) for a in lists)) for lists in found]
+        out = []
+        for errs, errs_sym, *rest in found:
+            rest = [np.concatenate(a) for a in rest]
+            out.append((self._metrics(np.concatenate(errs), *rest),
+                        self._metrics(np.concatenate(errs_sym), *rest)))
+        return out
 
     @staticmethod
     def _metrics(e, c, v, oc):
@@ -247,9 +279,10 @@ class Validator:
 class EpochBatches(torch.utils.data.Dataset):
     """Batch k of an epoch from step `start` on; its RNG is seeded by (seed, epoch, step)."""
 
-    def __init__(self, maker, train, order, seed, epoch, start, steps, batch):
+    def __init__(self, maker, train, order, seed, epoch, start, steps, batch, twins=False):
         self.maker, self.train, self.order = maker, train, order
         self.seed, self.epoch, self.start, self.steps, self.batch = seed, epoch, start, steps, batch
+        self.twins = twins
 
     def __len__(self):
         return self.steps - self.start
@@ -258,7 +291,7 @@ class EpochBatches(torch.utils.data.Dataset):
         step = self.start + k
         rng = np.random.default_rng([self.seed, self.epoch, step, 1])
         insts = [self.train[i] for i in self.order[step * self.batch:(step + 1) * self.batch]]
-        x, g, chan, pos = self.maker.batch_compact(insts, rng, augment=True)
+        x, g, chan, pos = self.maker.batch_compact(insts, rng, augment=True, twins=self.twins)
         return step, torch.from_numpy(x), torch.from_numpy(g), torch.from_numpy(chan), torch.from_numpy(pos)
 
 
@@ -425,6 +458,8 @@ def main(argv=None):
         torch.set_rng_state(ck["torch_rng"])
         epoch, step, gstep = ck["epoch"], ck["step"], ck["global_step"]
         history, best = ck["history"], ck["best"]
+        if args.symmetric_targets and not ck["args"].get("symmetric_targets"):
+            best = {"pck5": -1.0, "epoch": -1}  # selection now by symmetry-aware PCK@5
         if ck["args"]["epochs"] != args.epochs or ck["steps_per_epoch"] != steps_per_epoch:
             print(f"warning: resuming with a different schedule ({ck['args']['epochs']} epochs x "
                   f"{ck['steps_per_epoch']} steps before)", flush=True)
@@ -463,11 +498,12 @@ def main(argv=None):
     offsets = has_offsets(net)
     last_ckpt = time.time()
     t_stint = time.time()
-    t_log, n_log, loss_acc, off_acc = time.time(), 0, 0.0, 0.0
+    t_log, n_log, loss_acc, off_acc, flip_acc = time.time(), 0, 0.0, 0.0, 0.0
     while epoch < args.epochs:
         order = D.epoch_order(train, args.seed, epoch)[:steps_per_epoch * args.batch]
         t_epoch = time.time()
-        ds = EpochBatches(maker, train, order, args.seed, epoch, step, steps_per_epoch, args.batch)
+        ds = EpochBatches(maker, train, order, args.seed, epoch, step, steps_per_epoch, args.batch,
+                          twins=args.symmetric_targets)
         loader = torch.utils.data.DataLoader(ds, batch_size=None, shuffle=False, num_workers=args.workers,
                                              worker_init_fn=_worker_init if args.workers else None,
                                              prefetch_factor=3 if args.workers else None)
@@ -475,8 +511,6 @@ def main(argv=None):
             assert bstep == step, (bstep, step)
             t_step = time.time()
             tuner.before(gstep)
-            y, mask = D.expand_targets(g, chan, C)
-            y, mask = y.to(DEVICE), mask.to(DEVICE)
             x = x.to(DEVICE).contiguous(memory_format=torch.channels_last)
             with torch.autocast(DEVICE.type, dtype=torch.bfloat16, enabled=use_bf16):
                 if offsets:
@@ -484,6 +518,11 @@ def main(argv=None):
                     outs = [h]
                 else:
                     outs = net(x, all_stacks=True)
+            if args.symmetric_targets:
+                g, pos, flipped = nearest_twins(outs[-1].float(), g, pos, chan, C, args.fg_weight)
+                flip_acc += flipped
+            y, mask = D.expand_targets(g, chan, C)
+            y, mask = y.to(DEVICE), mask.to(DEVICE)
             loss = sum(masked_mse(o.float(), y, mask, args.fg_weight) for o in outs)
             if offsets:
                 off_loss = offset_l1(off.float(), pos.to(DEVICE), chan.to(DEVICE), args.offset_radius)
@@ -505,12 +544,14 @@ def main(argv=None):
                        "loss_last_stack": loss_acc / n_log, "lr": sched.get_last_lr()[0], "images_per_s": ips}
                 if offsets:
                     rec["offset_l1_cells"] = off_acc / n_log
+                if args.symmetric_targets:
+                    rec["twin_share"] = flip_acc / n_log
                 metrics_f.write(json.dumps(rec) + "\n")
                 metrics_f.flush()
                 eta = (total_steps - gstep) * args.batch / max(ips, 1e-6) / 60
                 print(f"epoch {epoch} step {step}/{steps_per_epoch} loss {loss_acc / n_log:.3e} "
                       f"lr {rec['lr']:.2e} {ips:.1f} img/s  ETA {eta:.1f} min", flush=True)
-                t_log, n_log, loss_acc, off_acc = time.time(), 0, 0.0, 0.0
+                t_log, n_log, loss_acc, off_acc, flip_acc = time.time(), 0, 0.0, 0.0, 0.0
             if args.stop_after_minutes and time.time() - t_stint > args.stop_after_minutes * 60:
                 stop["flag"] = True
             if time.time() - last_ckpt > args.ckpt_minutes * 60 or stop["flag"]:
@@ -534,7 +575,8 @@ def main(argv=None):
             rec["val"] = validator.run(net, use_bf16)
             rec["val_s"] = time.time() - t0
         if train_probe is not None:
-            rec["train_probe"] = train_probe.run(net, use_bf16)["gt_box"]
+            probe = train_probe.run(net, use_bf16)
+            rec["train_probe"], rec["train_probe_sym"] = probe["gt_box"], probe["gt_box_sym"]
             tp = rec["train_probe"]
             print(f"TRAIN epoch {epoch}: gt-box PCK@2 {tp['pck2']:.3f} PCK@5 {tp['pck5']:.3f} "
                   f"median {tp['median_px']:.2f} px", flush=True)
@@ -542,7 +584,8 @@ def main(argv=None):
             nb = rec["val"]["noisy_box"]
             print(f"VAL epoch {epoch}: gt-box PCK@5 {g['pck5']:.3f} (vis {g['pck5_visible']}, occ {g['pck5_occluded']}) "
                   f"mean {g['mean_px']:.2f} px median {g['median_px']:.2f} px conf vis {g['conf_visible']} occ {g['conf_occluded']} | "
-                  f"noisy-box PCK@5 {nb['pck5']:.3f} mean {nb['mean_px']:.2f} px | by occlusion {g['pck5_by_occlusion']} "
+                  f"noisy-box PCK@5 {nb['pck5']:.3f} mean {nb['mean_px']:.2f} px | symmetry-aware gt-box PCK@5 "
+                  f"{rec['val']['gt_box_sym']['pck5']:.3f} | by occlusion {g['pck5_by_occlusion']} "
                   f"({rec['val_s']:.0f} s)", flush=True)
             if "gt_box_heatmap" in rec["val"]:
                 gh = rec["val"]["gt_box_heatmap"]
@@ -554,7 +597,8 @@ def main(argv=None):
         metrics_f.flush()
         epoch += 1
         step = 0
-        score = rec["val"]["gt_box"]["pck5"] if validator is not None else float(epoch)
+        select = "gt_box_sym" if args.symmetric_targets else "gt_box"
+        score = rec["val"][select]["pck5"] if validator is not None else float(epoch)
         if score >= best["pck5"]:
             best = {"pck5": score, "epoch": epoch - 1}
             save_ckpt(os.path.join(args.out, "best.pt"), state())
