@@ -2,7 +2,9 @@
 # The shipped failure detectors: config/detectors (Meta Pose) and config/detectors-full (Meta
 # Pose-Full), trained on the testbed's val split and calibrated for the risk gate (`gate_risk`)
 # on its calib split; each object's file also holds its translation detector (translation error
-# above 10 % of the diameter). Neither split is the test split nor the demo bag's.
+# above 10 % of the diameter). Neither split is the test split nor the demo bag's. Labels are
+# symmetry-aware (rotation error up to the object's discrete symmetries): for a symmetric object
+# either twin is a good pose for a grasp, and which twin the ground truth is cannot be seen.
 #   launch-free-scripts/detectors.sh          # DATA=/tmp/testbed, made when missing
 # Takes about 10 minutes on 2 CPU cores (two evaluations with Meta Pose-Full on lavapipe).
 set -euo pipefail
@@ -19,6 +21,7 @@ for split in val calib; do
     --full --no-risk-gate > /dev/null
 done
 "$M" train-detectors --records "$WORK/val/records.jsonl" --calibration "$WORK/calib/records.jsonl" \
-  --models-info "$DATA/models/models_info.json" --out config/detectors
+  --models-info "$DATA/models/models_info.json" --symmetry-aware --out config/detectors
 "$M" train-detectors --records "$WORK/val/records.jsonl" --calibration "$WORK/calib/records.jsonl" \
-  --models-info "$DATA/models/models_info.json" --method metapose-full --out config/detectors-full
+  --models-info "$DATA/models/models_info.json" --symmetry-aware --method metapose-full \
+  --out config/detectors-full

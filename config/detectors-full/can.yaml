@@ -371,7 +371,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 562
     failures: 310
   calibration:
@@ -1797,7 +1797,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 562
     failures: 117
   calibration:

@@ -451,7 +451,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 495
     failures: 303
   calibration:
@@ -2059,7 +2059,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 495
     failures: 175
   calibration:

@@ -539,7 +539,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 567
     failures: 455
   calibration:
@@ -2281,7 +2281,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 567
     failures: 290
   calibration:

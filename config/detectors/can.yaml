@@ -299,7 +299,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 562
     failures: 310
   calibration:
@@ -1653,7 +1653,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 562
     failures: 117
   calibration:
@@ -4428,7 +4428,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 562
       failures: 310
     calibration:
@@ -5810,7 +5810,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 562
       failures: 117
     calibration:

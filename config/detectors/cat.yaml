@@ -451,7 +451,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 497
     failures: 234
   calibration:
@@ -1891,7 +1891,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 497
     failures: 87
   calibration:
@@ -4838,7 +4838,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 497
       failures: 234
     calibration:
@@ -6306,7 +6306,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 497
       failures: 87
     calibration:

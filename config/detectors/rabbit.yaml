@@ -371,7 +371,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 495
     failures: 303
   calibration:
@@ -1899,7 +1899,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 495
     failures: 175
   calibration:
@@ -5022,7 +5022,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 495
       failures: 303
     calibration:
@@ -6578,7 +6578,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 495
       failures: 175
     calibration:

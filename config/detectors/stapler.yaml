@@ -451,7 +451,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 567
     failures: 455
   calibration:
@@ -2105,7 +2105,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 567
     failures: 290
   calibration:
@@ -5480,7 +5480,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 567
       failures: 455
     calibration:
@@ -7162,7 +7162,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 567
       failures: 290
     calibration:

@@ -371,7 +371,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 707
     failures: 326
   calibration:
@@ -1953,7 +1953,7 @@ detectors:
   c: 1.0
   trained_on:
     dataset: target/detectors/val/records.jsonl
-    split: all records
+    split: all records, symmetry-aware labels
     samples: 707
     failures: 138
   calibration:
@@ -5184,7 +5184,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 707
       failures: 326
     calibration:
@@ -6794,7 +6794,7 @@ temporal:
     c: 1.0
     trained_on:
       dataset: target/detectors/val/records.jsonl
-      split: all records
+      split: all records, symmetry-aware labels
       samples: 707
       failures: 138
     calibration:
