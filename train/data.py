@@ -330,12 +330,13 @@ class CropMaker:
 
     def make(self, inst, rng=None, augment=False, donor=None):
         """One sample: (input 3xNxN, target KxMxM, channel_start, crop (ox, oy, S), kp uv)."""
-        x, tgts, c0, crop, uvs = self.make_twins(inst, rng, augment, donor)
+        x, tgts, c0, crop, uvs, _ = self.make_twins(inst, rng, augment, donor, twins=False)
         return x, tgts[0], c0, crop, uvs[0]
 
-    def make_twins(self, inst, rng=None, augment=False, donor=None):
-        """As `make`, with the targets (T x K x M x M) and keypoints (T x K x 2) of the ground
-        truth and of its symmetric twins (`twin_uvs`; T = 1 for an object without symmetries)."""
+    def make_twins(self, inst, rng=None, augment=False, donor=None, twins=True):
+        """As `make`, with the targets (T x K x M x M), keypoints (T x K x 2, px) and their
+        continuous heatmap positions (T x K x 2, cells) of the ground truth and, with `twins`, of
+        its symmetric twins (`twin_uvs`; T = 1 for an object without symmetries)."""
         img = self.cache.get(inst.rgb_path)
         ox, oy, side = self.crop_box(inst, rng if augment else None)
         crop = geo.resample_crop(img, ox, oy, side, self.N)
@@ -344,12 +345,12 @@ class CropMaker:
             crop = photometric(crop, rng)
             if rng.random() < 0.3:
                 crop = gaussian_blur(crop, rng.uniform(0.5, 1.5))
-        uvs = np.stack(self.twin_uvs(inst))
-        tgts = np.stack([geo.gaussian_targets(np.stack([geo.image_to_grid(uv[:, 0], ox, side, self.M),
-                                                        geo.image_to_grid(uv[:, 1], oy, side, self.M)], 1),
-                                              self.M, self.sigma) for uv in uvs])
+        uvs = np.stack(self.twin_uvs(inst) if twins else [self.keypoints_uv(inst)[0]])
+        hxy = np.stack([geo.image_to_grid(uvs[..., 0], ox, side, self.M),
+                        geo.image_to_grid(uvs[..., 1], oy, side, self.M)], -1)
+        tgts = np.stack([geo.gaussian_targets(h, self.M, self.sigma) for h in hxy])
         o = self.objects[inst.obj_id]
-        return normalise(crop), tgts, o.channel_start, (ox, oy, side), uvs
+        return normalise(crop), tgts, o.channel_start, (ox, oy, side), uvs, hxy
 
     def batch_compact(self, insts, rng, augment=True, twins=False):
         """Inputs B x 3 x N x N, per-sample targets B x Kmax x M x M, their channels B x Kmax
@@ -369,15 +370,14 @@ class CropMaker:
             # occluder texture source: the image of a random instance of the same batch
             # (deterministic in the batch RNG, so a resumed run draws the same crops)
             donor = self.cache.get(insts[int(rng.integers(B))].rgb_path) if augment else None
-            xi, ti, c0, (ox, oy, side), uvs = self.make_twins(inst, rng, augment, donor)
+            xi, ti, c0, _, _, hxy = self.make_twins(inst, rng, augment, donor, twins)
             x[b] = xi
             k = ti.shape[1]
             chan[b, :k] = np.arange(c0, c0 + k)
             for t in range(T):
                 j = t if t < len(ti) else 0
                 g[b, t, :k] = ti[j]
-                pos[b, t, :k, 0] = geo.image_to_grid(uvs[j][:, 0], ox, side, self.M)
-                pos[b, t, :k, 1] = geo.image_to_grid(uvs[j][:, 1], oy, side, self.M)
+                pos[b, t, :k] = hxy[j]
         if not twins:
             g, pos = g[:, 0], pos[:, 0]
         return x, g, chan, pos

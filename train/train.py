@@ -140,23 +140,25 @@ def nearest_twins(pred, g, pos, chan, C, fg_weight=0.0):
     errs = []
     for t in range(T):
         y, mask = D.expand_targets(g[:, t], chan, C)
-        err = (pred - y.to(pred.device)) ** 2
-        if fg_weight:
-            err = err * (1.0 + fg_weight * (y.to(pred.device) > 0.1).to(err.dtype))
-        errs.append((err.mean(dim=(2, 3)) * mask.to(pred.device)).sum(dim=1))
+        errs.append(per_crop_squared_error(pred, y.to(pred.device), mask.to(pred.device), fg_weight))
     pick = torch.stack(errs, 1).argmin(dim=1).cpu()
     rows = torch.arange(B)
     return g[rows, pick], pos[rows, pick], float((pick > 0).float().mean())
 
 
-def masked_mse(pred, target, mask, fg_weight=0.0):
-    """MSE over the channels of each crop's object only (mask B x C); pixels where the target
-    exceeds 0.1 weigh 1 + fg_weight (gets the network off the all-zero plateau far sooner)."""
+def per_crop_squared_error(pred, target, mask, fg_weight=0.0):
+    """Per crop (B), the sum over its object's channels (mask B x C) of each channel's mean
+    squared error; pixels where the target exceeds 0.1 weigh 1 + fg_weight."""
     err = (pred - target) ** 2
     if fg_weight:
         err = err * (1.0 + fg_weight * (target > 0.1).to(err.dtype))
-    err = err.mean(dim=(2, 3)) * mask
-    return err.sum() / mask.sum().clamp(min=1)
+    return (err.mean(dim=(2, 3)) * mask).sum(dim=1)
+
+
+def masked_mse(pred, target, mask, fg_weight=0.0):
+    """MSE over the channels of each crop's object only (mask B x C); pixels where the target
+    exceeds 0.1 weigh 1 + fg_weight (gets the network off the all-zero plateau far sooner)."""
+    return per_crop_squared_error(pred, target, mask, fg_weight).sum() / mask.sum().clamp(min=1)
 
 
 class Validator:
