@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use super::analysis::occlusion_bin;
 use super::records::Record;
+use super::runtime::median;
 
 /// One occlusion bin of [`accuracy_by_occlusion`].
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -63,16 +64,8 @@ impl RotationTally {
     }
 
     /// Median of the posed detections' errors, degrees.
-    fn median(&mut self) -> Option<f64> {
-        self.errors.sort_by(f64::total_cmp);
-        let m = self.errors.len();
-        (m > 0).then(|| {
-            if m % 2 == 1 {
-                self.errors[m / 2]
-            } else {
-                0.5 * (self.errors[m / 2 - 1] + self.errors[m / 2])
-            }
-        })
+    fn median(&self) -> Option<f64> {
+        (!self.errors.is_empty()).then(|| median(self.errors.clone()))
     }
 }
 
@@ -132,7 +125,7 @@ pub fn accuracy_by_occlusion(
     ];
     bins.into_iter()
         .zip(ranges)
-        .map(|(mut a, range)| {
+        .map(|(a, range)| {
             let frac = |x: usize, n: usize| (n > 0).then(|| x as f64 / n as f64);
             AccuracyBin {
                 occlusion_pct: range,

@@ -73,7 +73,8 @@ pub struct RuntimeTable {
     pub methods: Vec<RuntimeRow>,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// Median of `v` (the mean of the two middle values for an even count; NaN when empty).
+pub(super) fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }
