@@ -14,10 +14,11 @@ metapose:
     #   thresholds:
     #     ape: 0.3
     # PnP: keypoints with confidence above min_confidence take part; RANSAC inlier threshold
-    # reprojection_px (px); pnp_weights binary (1 each, the paper) or confidence.
+    # reprojection_px (px); pnp_weights binary (1 each, the paper), confidence (s) or confidence^P
+    # (s^P; s^4 is the shipped network's inverse error variance: train/error_by_confidence.py).
     min_confidence: 0.3
     reprojection_px: 8.0
-    pnp_weights: binary
+    pnp_weights: confidence^4
     # Who reaches ~/accepted: accepted_only (a detector accepted the pose) or
     # allow_no_detector (also objects with a pose but no trained detector).
     gate_policy: accepted_only

@@ -29,8 +29,8 @@ pub struct PipelineArgs {
     /// PnP RANSAC inlier threshold, px (`reprojection_px`; default 8).
     #[arg(long)]
     reprojection_px: Option<f64>,
-    /// Weights of the keypoints in PnP: binary (1 each, the paper) or confidence
-    /// (`pnp_weights`; default binary).
+    /// Weights of the keypoints in PnP: binary (1 each, the paper), confidence (s) or confidence^P (s^P)
+    /// (`pnp_weights`; default confidence^4).
     #[arg(long)]
     pnp_weights: Option<String>,
     /// Run Meta Pose-Full: render at the pose, network on the render, mask consistency

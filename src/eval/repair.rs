@@ -13,6 +13,7 @@ use super::protocol::{ObjectSamples, ProtocolOutcome};
 use super::records::Record;
 use crate::camera::Intrinsics;
 use crate::geometry::rotation_error_deg;
+use crate::pipeline::PnpWeights;
 use crate::pnp::PnpParams;
 use crate::repair::{best_accepted, hypotheses, Acceptance};
 
@@ -21,8 +22,8 @@ use crate::repair::{best_accepted, hypotheses, Acceptance};
 pub struct RepairSettings {
     /// Keypoints with confidence above this take part.
     pub min_confidence: f64,
-    /// Weigh them by confidence (else 1 each).
-    pub confidence_weights: bool,
+    /// How they weigh.
+    pub pnp_weights: PnpWeights,
     /// RANSAC settings.
     pub pnp: PnpParams,
     /// A hypothesis must score at most this multiple of the flagged pose's probability.
@@ -139,13 +140,7 @@ fn repaired_error(
     let weights: Vec<f64> = r
         .keypoints
         .iter()
-        .map(
-            |k| match (k[2] > settings.min_confidence, settings.confidence_weights) {
-                (false, _) => 0.0,
-                (true, true) => k[2],
-                (true, false) => 1.0,
-            },
-        )
+        .map(|k| settings.pnp_weights.weight(k[2], settings.min_confidence))
         .collect();
     let hyps = hypotheses(&intrinsics, model, &px, &weights, pose, &settings.pnp);
     let score = |p: &crate::geometry::Pose| {

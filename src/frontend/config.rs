@@ -152,7 +152,7 @@ pub struct FrontendConfig {
     pub min_confidence: f64,
     /// PnP RANSAC inlier threshold on the reprojection error, px (`reprojection_px`).
     pub reprojection_px: f64,
-    /// Weights of the keypoints in PnP (`pnp_weights`: `binary` | `confidence`).
+    /// Weights of the keypoints in PnP (`pnp_weights`: `binary` | `confidence` | `confidence^P`).
     pub pnp_weights: PnpWeights,
     /// Largest stamp difference between an image and its detections, ms (`slop_ms`).
     pub slop_ms: f64,
@@ -679,7 +679,7 @@ mod tests {
         assert_eq!((s.slop_ns, s.max_info_age_ns), (2_500_000, 40_000_000));
         let p = c.pipeline_config();
         assert_eq!(p.pnp.reprojection_px, 4.0);
-        assert_eq!(p.pnp_weights, PnpWeights::Confidence);
+        assert_eq!(p.pnp_weights, PnpWeights::Confidence { power: 1.0 });
         assert_eq!(p.thresholds.get("ape"), Some(&0.25));
         assert_eq!(
             (p.repair, p.gate_translation),

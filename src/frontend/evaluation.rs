@@ -23,7 +23,7 @@ use crate::eval::temporal::{self, objects_from_models_info, Tracking, CONFIDENT_
 use crate::eval::translation::TranslationTruth;
 use crate::keypoints::{ModelCard, NetworkError};
 use crate::mesh::Mesh;
-use crate::pipeline::{Pipeline, PnpWeights};
+use crate::pipeline::Pipeline;
 use crate::temporal::{StabilityGate, TemporalConfig};
 
 /// What to evaluate and how (the pipeline's own settings are the pipeline's).
@@ -278,7 +278,7 @@ pub fn run(
         let c = pipeline.config();
         extras.repair = Some(RepairSettings {
             min_confidence: c.min_confidence,
-            confidence_weights: c.pnp_weights == PnpWeights::Confidence,
+            pnp_weights: c.pnp_weights,
             pnp: c.pnp,
             max_ratio: c.repair_max_ratio,
         });

@@ -48,23 +48,58 @@ pub struct Frame<'a> {
     pub labels: Option<&'a LabelImage>,
 }
 
-/// Weight of a keypoint in PnP, given its confidence s above the pipeline's `min_confidence`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Weight of a keypoint in PnP, given its confidence s (the heatmap's peak value).
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PnpWeights {
-    /// Every such keypoint weighs 1 (the paper).
+    /// Every keypoint above the pipeline's `min_confidence` weighs 1 (the paper).
     Binary,
-    /// It weighs s: confident keypoints dominate the MSAC cost and the refinement.
-    Confidence,
+    /// It weighs s^power: confident keypoints dominate the MSAC cost and the refinement.
+    /// Written `confidence` (power 1) or `confidence^P`.
+    Confidence {
+        /// Exponent of s, > 0.
+        power: f64,
+    },
+}
+
+impl PnpWeights {
+    /// The keypoint's weight in PnP: 0 at or below `min_confidence` (it does not take part),
+    /// else 1 or s^power.
+    pub fn weight(self, s: f64, min_confidence: f64) -> f64 {
+        match self {
+            _ if !(s > min_confidence) => 0.0,
+            PnpWeights::Binary => 1.0,
+            PnpWeights::Confidence { power } => s.powf(power),
+        }
+    }
 }
 
 impl std::str::FromStr for PnpWeights {
     type Err = String;
-    /// `binary` or `confidence`.
+    /// `binary`, `confidence` or `confidence^P` (P a positive number, e.g. `confidence^4`).
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "binary" => Ok(PnpWeights::Binary),
-            "confidence" => Ok(PnpWeights::Confidence),
-            _ => Err(format!("pnp weights {s:?}: expected binary or confidence")),
+        let bad =
+            || format!("pnp weights {s:?}: expected binary, confidence or confidence^P (P > 0)");
+        match s.split_once('^') {
+            None if s == "binary" => Ok(PnpWeights::Binary),
+            None if s == "confidence" => Ok(PnpWeights::Confidence { power: 1.0 }),
+            Some(("confidence", p)) => match p.trim().parse::<f64>() {
+                Ok(power) if power.is_finite() && power > 0.0 => {
+                    Ok(PnpWeights::Confidence { power })
+                }
+                _ => Err(bad()),
+            },
+            _ => Err(bad()),
+        }
+    }
+}
+
+impl std::fmt::Display for PnpWeights {
+    /// The form [`FromStr`](std::str::FromStr) reads.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PnpWeights::Binary => write!(f, "binary"),
+            PnpWeights::Confidence { power } if *power == 1.0 => write!(f, "confidence"),
+            PnpWeights::Confidence { power } => write!(f, "confidence^{power}"),
         }
     }
 }
@@ -85,7 +120,9 @@ pub enum GateDecision {
 pub struct PipelineConfig {
     /// Keypoints with confidence above this take part in PnP (0.3, as the paper).
     pub min_confidence: f64,
-    /// How the keypoints that take part weigh in PnP's scoring and refinement.
+    /// How the keypoints that take part weigh in PnP's scoring and refinement (default s⁴:
+    /// the shipped network's keypoint error falls as s⁻², so s⁴ is its inverse variance;
+    /// `train/error_by_confidence.py` measures the power for a network).
     pub pnp_weights: PnpWeights,
     /// PnP RANSAC settings.
     pub pnp: PnpParams,
@@ -146,7 +183,7 @@ impl Default for PipelineConfig {
     fn default() -> Self {
         Self {
             min_confidence: 0.3,
-            pnp_weights: PnpWeights::Binary,
+            pnp_weights: PnpWeights::Confidence { power: 4.0 },
             pnp: PnpParams::default(),
             tau_deg: 5.0,
             thresholds: HashMap::new(),
@@ -459,10 +496,10 @@ impl Pipeline {
         let weights: Vec<f64> = pred
             .confidences
             .iter()
-            .map(|&s| match self.config.pnp_weights {
-                _ if !(s > self.config.min_confidence) => 0.0,
-                PnpWeights::Binary => 1.0,
-                PnpWeights::Confidence => s,
+            .map(|&s| {
+                self.config
+                    .pnp_weights
+                    .weight(s, self.config.min_confidence)
             })
             .collect();
         r.keypoints_used = weights.iter().filter(|&&w| w > 0.0).count();
