@@ -13,8 +13,7 @@ use super::protocol::{ObjectSamples, ProtocolOutcome};
 use super::records::Record;
 use crate::camera::Intrinsics;
 use crate::geometry::rotation_error_deg;
-use crate::pipeline::PnpWeights;
-use crate::pnp::PnpParams;
+use crate::pnp::{PnpParams, PnpWeights};
 use crate::repair::{best_accepted, hypotheses, Acceptance};
 
 /// PnP as the pipeline ran it, for re-solving from a record's keypoints.

@@ -20,6 +20,7 @@ use crate::features::extend_with_render_check;
 use crate::features::{render_free, render_free_into, translation_features, FeatureInput};
 use crate::keypoints::{CropRequest, CropWindow, KeypointModel, NetworkError, RgbView};
 use crate::mask::LabelImage;
+pub use crate::pnp::PnpWeights;
 use crate::pnp::{solve_ransac, PnpParams, PnpProblem};
 use crate::repair::RepairMode;
 pub use result::{ObjectResult, Repaired, TemporalOutcome, Timings, TranslationScore};
@@ -46,62 +47,6 @@ pub struct Frame<'a> {
     /// An external segmenter's instance labels for this image (label `i + 1` = detection `i`),
     /// used by Meta Pose-Full instead of the mask head when present and of the image's size.
     pub labels: Option<&'a LabelImage>,
-}
-
-/// Weight of a keypoint in PnP, given its confidence s (the heatmap's peak value).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum PnpWeights {
-    /// Every keypoint above the pipeline's `min_confidence` weighs 1 (the paper).
-    Binary,
-    /// It weighs s^power: confident keypoints dominate the MSAC cost and the refinement.
-    /// Written `confidence` (power 1) or `confidence^P`.
-    Confidence {
-        /// Exponent of s, > 0.
-        power: f64,
-    },
-}
-
-impl PnpWeights {
-    /// The keypoint's weight in PnP: 0 at or below `min_confidence` (it does not take part),
-    /// else 1 or s^power.
-    pub fn weight(self, s: f64, min_confidence: f64) -> f64 {
-        match self {
-            _ if !(s > min_confidence) => 0.0,
-            PnpWeights::Binary => 1.0,
-            PnpWeights::Confidence { power } => s.powf(power),
-        }
-    }
-}
-
-impl std::str::FromStr for PnpWeights {
-    type Err = String;
-    /// `binary`, `confidence` or `confidence^P` (P a positive number, e.g. `confidence^4`).
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad =
-            || format!("pnp weights {s:?}: expected binary, confidence or confidence^P (P > 0)");
-        match s.split_once('^') {
-            None if s == "binary" => Ok(PnpWeights::Binary),
-            None if s == "confidence" => Ok(PnpWeights::Confidence { power: 1.0 }),
-            Some(("confidence", p)) => match p.trim().parse::<f64>() {
-                Ok(power) if power.is_finite() && power > 0.0 => {
-                    Ok(PnpWeights::Confidence { power })
-                }
-                _ => Err(bad()),
-            },
-            _ => Err(bad()),
-        }
-    }
-}
-
-impl std::fmt::Display for PnpWeights {
-    /// The form [`FromStr`](std::str::FromStr) reads.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            PnpWeights::Binary => write!(f, "binary"),
-            PnpWeights::Confidence { power } if *power == 1.0 => write!(f, "confidence"),
-            PnpWeights::Confidence { power } => write!(f, "confidence^{power}"),
-        }
-    }
 }
 
 /// What the risk gate decided for one object ([`Pipeline::apply_risk_gate`]).

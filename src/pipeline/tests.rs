@@ -605,33 +605,3 @@ fn class_map_names_detector_ids_and_classes_excludes_the_rest() {
         );
     }
 }
-
-#[test]
-fn pnp_weights_parse_print_and_weigh() {
-    for (text, w) in [
-        ("binary", PnpWeights::Binary),
-        ("confidence", PnpWeights::Confidence { power: 1.0 }),
-        ("confidence^4", PnpWeights::Confidence { power: 4.0 }),
-        ("confidence^0.5", PnpWeights::Confidence { power: 0.5 }),
-    ] {
-        assert_eq!(text.parse::<PnpWeights>().unwrap(), w);
-        assert_eq!(w.to_string(), text);
-    }
-    for bad in [
-        "heavy",
-        "confidence^0",
-        "confidence^-1",
-        "confidence^x",
-        "binary^2",
-        "confidence^inf",
-    ] {
-        assert!(bad.parse::<PnpWeights>().is_err(), "{bad}");
-    }
-    // At or below min_confidence a keypoint does not take part, whatever the weighting.
-    let quartic = PnpWeights::Confidence { power: 4.0 };
-    assert_eq!(quartic.weight(0.3, 0.3), 0.0);
-    assert_eq!(PnpWeights::Binary.weight(f64::NAN, 0.3), 0.0);
-    assert_eq!(PnpWeights::Binary.weight(0.4, 0.3), 1.0);
-    assert!((quartic.weight(0.5, 0.3) - 0.0625).abs() < 1e-15);
-    assert!((PnpWeights::Confidence { power: 1.0 }.weight(0.7, 0.3) - 0.7).abs() < 1e-15);
-}

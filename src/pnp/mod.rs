@@ -14,9 +14,11 @@
 
 mod p3p;
 mod refine;
+mod weights;
 
 pub use p3p::{lambda_twist, P3pPose, P3pSolutions};
 pub use refine::LmSettings;
+pub use weights::PnpWeights;
 
 use nalgebra::{Matrix3, Point2, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
