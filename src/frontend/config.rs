@@ -14,8 +14,9 @@ use crate::detector::risk::RiskTarget;
 use crate::detector::DetectorError;
 use crate::frontend::convert::{GatePolicy, InputSettings, OutputSettings};
 use crate::keypoints::{KeypointNetwork, NetworkError};
-use crate::pipeline::{GateDecision, Pipeline, PipelineConfig, PnpWeights};
+use crate::pipeline::{GateDecision, Pipeline, PipelineConfig};
 use crate::pnp::PnpParams;
+use crate::pnp::PnpWeights;
 use crate::repair::RepairMode;
 use crate::sync::SyncConfig;
 

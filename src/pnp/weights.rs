@@ -1,6 +1,6 @@
 //! How keypoints weigh in PnP, from their confidence s (the heatmap's peak value).
 
-/// Weight of a keypoint in PnP, given its confidence s (the heatmap's peak value).
+/// Weight of a keypoint in PnP, given its confidence s.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PnpWeights {
     /// Every keypoint above the pipeline's `min_confidence` weighs 1 (the paper).
@@ -59,6 +59,7 @@ impl std::fmt::Display for PnpWeights {
 #[cfg(test)]
 mod tests {
     use super::*;
+
     #[test]
     fn pnp_weights_parse_print_and_weigh() {
         for (text, w) in [
