@@ -355,10 +355,11 @@ def cpu_flags():
     return f"{model}; {' '.join(keep) or 'no AVX2/AVX-512/AMX'}"
 
 
-def pick_precision(net, maker, train, args, C, steps=3):
+def pick_precision(net, maker, train, args, C, steps=6, margin=0.9):
     """Times `steps` optimiser steps (after one warm-up) in fp32 and in bf16 autocast, both
-    channels_last, on a real batch, and returns whether bf16 is faster. The weights are
-    restored afterwards, so the run itself is unchanged by the probe."""
+    channels_last, on a real batch, and returns whether bf16 is clearly faster (its median step
+    under `margin` times fp32's: at a tie the more precise fp32 wins). The weights are restored
+    afterwards, so the run itself is unchanged by the probe."""
     import copy
     saved = copy.deepcopy(net.state_dict())
     rng = np.random.default_rng([args.seed, 99])
@@ -390,8 +391,9 @@ def pick_precision(net, maker, train, args, C, steps=3):
     net.zero_grad(set_to_none=True)
     print(f"cpu: {cpu_flags()}", flush=True)
     print(f"precision probe (batch {args.batch}, median of up to {steps} steps after a warm-up): "
-          f"fp32 {times[False]:.2f} s/step, bf16 {times[True]:.2f} s/step", flush=True)
-    return times[True] < times[False]
+          f"fp32 {times[False]:.3f} s/step, bf16 {times[True]:.3f} s/step "
+          f"(bf16 only below {margin:.2f}x fp32)", flush=True)
+    return times[True] < margin * times[False]
 
 
 def save_ckpt(path, state):
