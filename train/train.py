@@ -66,7 +66,7 @@ def parse_args(argv=None):
     ap.add_argument("--stem", default="light", choices=["light", "full"])
     ap.add_argument("--no-bf16", action="store_true", help="same as --precision fp32")
     ap.add_argument("--precision", default="auto", choices=["auto", "fp32", "bf16"],
-                    help="auto: time a few steps of each at the start and keep the faster "
+                    help="auto: time 6 steps of each at the start; bf16 only if clearly faster (< 0.9x fp32) "
                          "(bf16 autocast is ~11x slower than fp32 on CPUs without AVX-512-bf16/AMX)")
     ap.add_argument("--arch", default="hourglass", choices=["hourglass", "lite0-fpn"])
     ap.add_argument("--backbone-lr", type=float, default=0.0,
