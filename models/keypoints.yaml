@@ -322,7 +322,7 @@ versions:
 date: '2026-12-24T05:41:41Z'
 mask_output:
   model: mask_head.onnx
-  model_sha256: 02d2df658278f723dac029ec9da974502544c66b836c2facd2e1f4b5e44bbe32
+  model_sha256: 25355e5502d173aca780af1fc38d3c98a13a277b46ccb16d32ba539482d5472b
   features: /net/smooth/smooth.5/Relu_output_0
   features_input: features
   name: masks
@@ -339,14 +339,14 @@ mask_output:
     data: '/tmp/testbed (train), 23352 instances; validation: scenes [196, 197, 198, 199] (379 instances)'
     target: BOP mask_visib resampled onto the crop's heatmap grid (visible share of each cell)
     loss: binary cross-entropy on the crop's object's channel
-    steps: 600
+    steps: 1200
     batch: 32
-    lr: 0.003
+    lr: 0.001
     seed: 0
     val:
-      bce: 0.16057157642294045
-      iou: 0.7679624188205348
+      bce: 0.1498450880629406
+      iou: 0.7839221661729493
   check:
     heatmaps_max_abs_diff_vs_shipped: 0.0
-    masks_max_abs_diff_vs_torch: 1.564621925354004e-07
-  date: '2026-12-24T05:46:09Z'
+    masks_max_abs_diff_vs_torch: 1.7881393432617188e-07
+  date: '2026-12-24T06:27:36Z'
