@@ -1,4 +1,5 @@
-"""Numerical checks of the crop mapping, the resampler and the decoder (run: python train/test_geometry.py)."""
+"""Numerical checks of the crop mapping, the resampler, the decoder and the mask head's
+flat-background augmentation (run: python train/test_geometry.py)."""
 import os
 import sys
 
@@ -160,6 +161,33 @@ def test_symmetric_twins_and_nearest_twin():
     assert share == 0.5
 
 
+def test_flat_background_keeps_every_object_and_flattens_the_rest():
+    import tempfile
+    from types import SimpleNamespace
+
+    from PIL import Image
+    import train_mask as TM
+
+    n = 16
+    with tempfile.TemporaryDirectory() as d:
+        os.makedirs(os.path.join(d, "mask_visib"))
+        a = np.zeros((n, n), np.uint8)
+        a[2:6, 3:9] = 255  # the crop's own instance
+        b = np.zeros((n, n), np.uint8)
+        b[10:14, 10:15] = 255  # another object in the same image
+        c = np.full((n, n), 255, np.uint8)  # an instance of another image: ignored
+        for name, m in (("000003_000000.png", a), ("000003_000001.png", b), ("000004_000000.png", c)):
+            Image.fromarray(m).save(os.path.join(d, "mask_visib", name))
+        inst = SimpleNamespace(scene_dir=d, im_id=3)
+        crop = np.random.default_rng(0).uniform(0, 255, (n, n, 3)).astype(np.float32)
+        # pixel centres are at integers: the identity crop starts at -0.5
+        out = TM.flat_background(crop, inst, SimpleNamespace(N=n), -0.5, -0.5, float(n), np.random.default_rng(1))
+    fg = (a > 0) | (b > 0)
+    assert np.allclose(out[fg], crop[fg], atol=1e-3)
+    bg = out[~fg]
+    assert np.allclose(bg, bg[0], atol=1e-3) and not np.allclose(crop[~fg], bg[0], atol=1.0)
+
+
 if __name__ == "__main__":
     test_resample_matches_grid_sample_and_mapping()
     test_heatmap_mapping_roundtrip()
@@ -169,4 +197,5 @@ if __name__ == "__main__":
     test_offset_targets_decode_exactly()
     test_offset_loss_zero_on_targets()
     test_symmetric_twins_and_nearest_twin()
+    test_flat_background_keeps_every_object_and_flattens_the_rest()
     print("geometry tests passed")

@@ -8,6 +8,9 @@ BOP mask_visib resampled onto the crop's heatmap grid (area average of the 4x4 i
 each cell, i.e. the visible share of the cell), binary cross-entropy on the crop's object's
 channel only. Crops use the same detector-like box noise, colour jitter and blur as the
 keypoint training, but no synthetic occluder patches (they would change the visible mask).
+With --plain-background P, a share P of the crops has everything outside the image's objects
+(the union of its instances' mask_visib) replaced by one flat colour, black half of the time:
+the background of the renders Meta Pose-Full runs the network on.
 
   python train/train_mask.py --onnx models/keypoints.onnx --card models/keypoints.yaml \
       --data /tmp/testbed --split train --steps 1000 --out train/runs/mask1
@@ -62,11 +65,31 @@ def mask_path(inst):
     return os.path.join(inst.scene_dir, "mask_visib", f"{inst.im_id:06d}_{inst.inst:06d}.png")
 
 
-def make(inst, maker, rng, augment):
+def objects_mask(inst):
+    """HxWx1 float mask of every object instance visible in inst's image (union of mask_visib)."""
+    d = os.path.join(inst.scene_dir, "mask_visib")
+    union = None
+    for name in sorted(os.listdir(d)):
+        if name.startswith(f"{inst.im_id:06d}_"):
+            m = np.asarray(Image.open(os.path.join(d, name))) > 0
+            union = m if union is None else union | m
+    return union.astype(np.float32)[..., None]
+
+
+def flat_background(crop, inst, maker, ox, oy, side, rng):
+    """crop (NxNx3, 0..255) with the pixels outside all objects set to one flat colour."""
+    fg = geo.resample_crop(objects_mask(inst), ox, oy, side, maker.N)
+    colour = np.zeros(3, np.float32) if rng.random() < 0.5 else rng.uniform(0.0, 255.0, 3).astype(np.float32)
+    return (crop * fg + colour * (1.0 - fg)).astype(crop.dtype)
+
+
+def make(inst, maker, rng, augment, plain_background=0.0):
     """(input 3xNxN, target MxM visible share, object index)."""
     img = maker.cache.get(inst.rgb_path)
     ox, oy, side = maker.crop_box(inst, rng if augment else None)
     crop = geo.resample_crop(img, ox, oy, side, maker.N)
+    if augment and plain_background > 0.0 and rng.random() < plain_background:
+        crop = flat_background(crop, inst, maker, ox, oy, side, rng)
     if augment:
         crop = D.photometric(crop, rng)
         if rng.random() < 0.3:
@@ -78,10 +101,10 @@ def make(inst, maker, rng, augment):
     return D.normalise(crop), np.clip(tgt, 0.0, 1.0).astype(np.float32)
 
 
-def batch(insts, maker, obj_index, rng, augment):
+def batch(insts, maker, obj_index, rng, augment, plain_background=0.0):
     xs, ts, ks = [], [], []
     for inst in insts:
-        x, t = make(inst, maker, rng, augment)
+        x, t = make(inst, maker, rng, augment, plain_background)
         xs.append(x)
         ts.append(t)
         ks.append(obj_index[inst.obj_id])
@@ -126,6 +149,8 @@ def main(argv=None):
     ap.add_argument("--val-max", type=int, default=400)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plain-background", type=float, default=0.0,
+                    help="share of training crops whose background (outside all objects) is one flat colour")
     ap.add_argument("--init", default="", help="start from this mask_head.pt's weights (e.g. the head of an earlier network)")
     args = ap.parse_args(argv)
     torch.manual_seed(args.seed)
@@ -157,7 +182,8 @@ def main(argv=None):
     running = 0.0
     for step in range(1, args.steps + 1):
         idx = rng.integers(len(train), size=args.batch)
-        x, t, k = batch([train[i] for i in idx], maker, obj_index, rng, augment=True)
+        x, t, k = batch([train[i] for i in idx], maker, obj_index, rng, augment=True,
+                        plain_background=args.plain_background)
         z = pick(head(feats(x)), k)
         loss = F.binary_cross_entropy_with_logits(z, t)
         opt.zero_grad(set_to_none=True)
