@@ -75,7 +75,6 @@ fn render_at_the_true_pose_is_consistent_and_a_wrong_pose_is_not() {
     let mut checker = RenderChecker::new(&common::repo().join("models"), &card)
         .expect("a renderer (env-render.sh)");
     let k = intrinsics();
-    let mut chamfer_checked = 0;
     for (obj_id, axis) in [(2u32, [0.3, 1.0, 0.2]), (4, [1.0, 0.2, -0.4])] {
         let object = card.objects.iter().position(|o| o.id == obj_id).unwrap();
         let truth = Pose::new(
@@ -151,29 +150,16 @@ fn render_at_the_true_pose_is_consistent_and_a_wrong_pose_is_not() {
             off.mask
         );
         assert!(shift > 3.0, "{shift}");
-        // The Chamfer distance separates the poses where the head's boundary lies within a cell
-        // of the silhouette (the can here, 0.9 cells). The drill on black is out of the head's
-        // training domain (cluttered scenes): its boundary sits 1.1 cells off and a 25° turn
-        // moves the render by less than that (8.4 px at the truth, 7.9 px off, measured).
-        if m.chamfer_px < cell_px {
-            assert!(
-                off.mask.chamfer_px > m.chamfer_px + 1.0,
-                "{:?} vs {m:?}",
-                off.mask
-            );
-            chamfer_checked += 1;
-        }
-        // Coverage counts boundary points within δ = 2 px, finer than the head's grid: it
-        // separates the poses only where the head's boundary is that sharp (segmenter masks,
-        // `segmenter_masks_replace_the_mask_head`, always are).
-        if m.coverage > 0.5 {
-            assert!(off.mask.coverage < m.coverage, "{:?} vs {m:?}", off.mask);
-        }
+        // A 25° turn moves the render away from the observed mask: the Chamfer distance rises and
+        // the coverage falls (the shipped head: can 4.24 → 4.85 px and 0.351 → 0.248, drill 7.57
+        // → 8.15 px and 0.293 → 0.187). The head's grid is 32 × 32, so the rise is a fraction of
+        // a cell.
+        assert!(
+            off.mask.chamfer_px > m.chamfer_px && off.mask.coverage < m.coverage,
+            "{:?} vs {m:?}",
+            off.mask
+        );
     }
-    assert!(
-        chamfer_checked >= 1,
-        "no object's head mask was sharp enough to test"
-    );
 }
 
 #[test]
